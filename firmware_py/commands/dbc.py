@@ -1,0 +1,136 @@
+"""`torquecomp dbc`: list the bus contract, check a DBC plus mapping, decode a log through the codec."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+from ..codec import REJECTION_REASONS, FrameCodec
+from ..config import Config
+from ..logs import LogStats, read_frames
+from ..measurement import QUANTITY_UNITS
+from . import add_config_option, config_from
+
+
+def add_parser(sub: Any) -> None:
+    """Register `dbc` and its actions."""
+    parser = sub.add_parser("dbc", help="list, check, or decode a log through the bus contract")
+    actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+
+    p = actions.add_parser("list", help="list the contract's messages and signals, and what each maps to")
+    add_config_option(p)
+    p.set_defaults(func=_list)
+
+    p = actions.add_parser("check", help="validate the DBC and the configuration's mapping against it")
+    add_config_option(p)
+    p.set_defaults(func=_check)
+
+    p = actions.add_parser("decode", help="decode a log's frames through the codec, with rejection counts")
+    add_config_option(p)
+    p.add_argument("log", metavar="LOG", help="CAN log: candump -L .log, .asc, .blf, .trc, .csv (.gz)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    p.set_defaults(func=_decode)
+
+
+def _codec(config: Config) -> FrameCodec:
+    return FrameCodec.from_contract(config.contract, config.vehicle)
+
+
+def _mapping_index(config: Config) -> dict[tuple[str, str], str]:
+    index = {(r.message, r.signal): f"<- {q}" for q, r in config.contract.inputs.items()}
+    index.update({(r.message, r.signal): f"-> {q}" for q, r in config.contract.outputs.items()})
+    return index
+
+
+def _list(args: argparse.Namespace) -> int:
+    config = config_from(args)
+    codec = _codec(config)
+    mapped = _mapping_index(config)
+    print(f"DBC {config.contract.dbc}  (profile {config.contract.profile})")
+    for message in codec.dbc.messages:
+        cycle = f"{message.cycle_time} ms" if message.cycle_time else "no cycle time"
+        ident = f"0x{message.frame_id:08X}" if message.is_extended_frame else f"0x{message.frame_id:03X}"
+        senders = ",".join(message.senders) or "-"
+        print(f"{ident} {message.name:<8} {message.length} B  {cycle:<8} from {senders}")
+        for s in message.signals:
+            order = "LE" if s.byte_order == "little_endian" else "BE"
+            sign = "s" if s.is_signed else "u"
+            unit = s.unit or ""
+            rng = f"[{s.minimum:g}, {s.maximum:g}]" if s.minimum is not None and s.maximum is not None else ""
+            print(f"    {s.name:<18} bit {s.start:>2} len {s.length:>2} {order} {sign}  x{s.scale:g}"
+                  f"{'+' + format(s.offset, 'g') if s.offset else ''} {unit:<5} {rng:<22}"
+                  f" {mapped.get((message.name, s.name), '')}")
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    config = config_from(args)
+    codec = _codec(config)
+    print(f"OK: {config.source}: DBC {config.contract.dbc}: {len(codec.rx)} messages read, "
+          f"{len(codec.tx)} sent, {len(config.contract.inputs)} inputs and "
+          f"{len(config.contract.outputs)} outputs mapped")
+    return 0
+
+
+def decode_log(config: Config, log: str) -> tuple[FrameCodec, LogStats, dict[str, list[float]]]:
+    """Run every frame of `log` through a fresh codec, checking timeouts at each frame's time.
+
+    Returns the codec (with its counts), the log statistics and, per quantity, [min, max, last].
+    """
+    codec = _codec(config)
+    stats = LogStats()
+    ranges = {q: [math.inf, -math.inf, math.nan] for q in QUANTITY_UNITS}
+    m = codec.measurement
+    next_check = -math.inf
+    period = config.loop.period_s
+    for t_s, key, data in read_frames(log, stats):
+        if t_s >= next_check:
+            codec.check_timeouts(t_s)
+            next_check = t_s + period
+        if codec.decode(key, data, t_s):
+            for q, row in ranges.items():
+                v = float(getattr(m, q))
+                if v < row[0]:
+                    row[0] = v
+                if v > row[1]:
+                    row[1] = v
+                row[2] = v
+    return codec, stats, ranges
+
+
+def _decode(args: argparse.Namespace) -> int:
+    config = config_from(args)
+    codec, stats, ranges = decode_log(config, args.log)
+    report = {
+        "log": args.log,
+        "frames": stats.frames,
+        "accepted": sum(row["accepted"] for row in codec.per_message().values()),
+        "rejected": {k: v for k, v in codec.rejection_counts().items()},
+        "malformed_lines": stats.malformed,
+        "skipped_frames": stats.skipped,
+        "read_error": stats.error or None,
+        "messages": codec.per_message(),
+        "quantities": {q: {"min": r[0], "max": r[1], "last": r[2]} for q, r in ranges.items() if r[0] <= r[1]},
+    }
+    if args.json:
+        json.dump(report, sys.stdout, indent=1, allow_nan=False, default=str)
+        print()
+        return 0
+    print(f"{args.log}: {stats.frames} frames, {report['accepted']} accepted, "
+          f"{codec.rejected_total()} rejected, {codec.unknown_frames} with unmapped IDs, "
+          f"{stats.malformed} malformed lines" + (f" (first at line {stats.first_malformed_line})"
+                                                  if stats.malformed else "")
+          + f", {stats.skipped} remote/error frames skipped")
+    if stats.error:
+        print(f"warning: {stats.error}")
+    header = ["message", "accepted", *REJECTION_REASONS, "counter_skips", "timeouts"]
+    print("  ".join(f"{h:>9}" for h in header))
+    for name, row in codec.per_message().items():
+        print("  ".join([f"{name:>9}", *(f"{row[h]:>9}" for h in header[1:])]))
+    print("decoded values (SI): quantity  min  max  last")
+    for q, r in report["quantities"].items():
+        print(f"  {q:<28} {r['min']:>12.4f} {r['max']:>12.4f} {r['last']:>12.4f}  {QUANTITY_UNITS[q]}")
+    return 0

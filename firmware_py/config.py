@@ -1,0 +1,357 @@
+"""The typed configuration: one TOML file loaded into frozen dataclasses.
+
+`load_config(path)` reads the file, checks every key against the dataclass that
+holds it (unknown keys, missing keys, wrong types, physically meaningless values)
+and raises `ConfigError` naming the file, the key, what was found and what was
+expected. Nothing here reads the DBC; `firmware_py.contract` checks the mapping
+against it. The shipped, commented example is `dbc/torquecomp.toml`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+from .errors import ConfigError
+from .measurement import QUANTITY_UNITS
+from .vehicle import VehicleParams
+
+#: Units a mapped signal may carry in the DBC, with their conversion to SI.
+#: "km/h" and "m/s" are tyre speeds, converted to wheel angular speed with the
+#: configured wheel radius. "1" is dimensionless (flags, enumerations, counts).
+SIGNAL_UNITS = ("rpm", "rad/s", "km/h", "m/s", "Nm", "1", "%")
+
+#: Quantities the compensator transmits, with the SI unit of each.
+OUTPUT_QUANTITIES: dict[str, str] = {
+    "c_hat": "1",
+    "compensated_torque_nm": "Nm",
+    "state": "1",
+    "reason": "1",
+    "excitation": "1",
+    "rejected_frames": "1",
+    "timeout_events": "1",
+    "overruns": "1",
+    "adapt_periods": "1",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class BusConfig:
+    """python-can bus settings (passed explicitly; no can.conf, no environment)."""
+
+    interface: str = "socketcan"
+    channel: str = "can0"
+    bitrate: int = 500_000
+    #: Bound of the receive queue between the reader thread and the loop, frames.
+    rx_queue_frames: int = 4096
+
+    def __post_init__(self) -> None:
+        if self.bitrate <= 0:
+            raise ValueError("bitrate: must be positive (bit/s)")
+        if self.rx_queue_frames < 16:
+            raise ValueError("rx_queue_frames: must be at least 16")
+
+
+@dataclass(frozen=True, slots=True)
+class SignalRef:
+    """Where one quantity comes from (or goes to): a DBC message and signal, and its unit.
+
+    SI value = (DBC physical value in `unit`, converted to SI) * scale + offset, or
+    lookup[raw value] when a lookup table is given.
+    `minimum`/`maximum` are optional plausibility limits in SI, on top of the DBC range.
+    """
+
+    message: str
+    signal: str
+    unit: str = "1"
+    scale: float = 1.0
+    offset: float = 0.0
+    minimum: float = -math.inf
+    maximum: float = math.inf
+    #: For enumerations whose coding differs from ours: SI value = lookup[raw DBC value].
+    lookup: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.unit not in SIGNAL_UNITS:
+            raise ValueError(f"unit: must be one of {', '.join(SIGNAL_UNITS)}")
+        if self.scale == 0.0 or not math.isfinite(self.scale):
+            raise ValueError("scale: must be finite and non-zero")
+        if not self.minimum < self.maximum:
+            raise ValueError("minimum: must be below maximum")
+
+
+@dataclass(frozen=True, slots=True)
+class MessageRule:
+    """Per-message integrity overrides (`[contract.messages.NAME]`); empty strings mean the default."""
+
+    profile: str = ""
+    counter_signal: str = ""
+    checksum_signal: str = ""
+    #: Timeout as a multiple of the cycle time; 0 means the contract's default.
+    timeout_multiple: float = 0.0
+    #: Cycle time, s, for a message whose DBC has no GenMsgCycleTime; 0 means from the DBC.
+    cycle_time_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.timeout_multiple < 0 or self.cycle_time_s < 0:
+            raise ValueError("timeout_multiple: must not be negative")
+
+
+@dataclass(frozen=True, slots=True)
+class ContractConfig:
+    """The bus contract: DBC, integrity rules, and the signal mapping."""
+
+    dbc: Path
+    inputs: Mapping[str, SignalRef]
+    outputs: Mapping[str, SignalRef]
+    profile: str = "torquecomp-crc8"
+    counter_signal: str = "AliveCounter"
+    checksum_signal: str = "Checksum"
+    #: A message times out after this many cycle times without an accepted frame.
+    timeout_multiple: float = 10.0
+    #: Counter hysteresis: +1 per bad counter, -1 per good one, message invalid at this count.
+    counter_fail_limit: int = 5
+    messages: Mapping[str, MessageRule] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.timeout_multiple < 1.0:
+            raise ValueError("timeout_multiple: must be at least 1 (cycle times)")
+        if self.counter_fail_limit < 1:
+            raise ValueError("counter_fail_limit: must be at least 1")
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    """The fixed-step loop."""
+
+    #: Estimator step period, s.
+    period_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        if not 0.0005 <= self.period_s <= 1.0:
+            raise ValueError("period_s: must be between 0.0005 and 1 s")
+
+
+@dataclass(frozen=True, slots=True)
+class PersistenceConfig:
+    """Where and how often the learned state is saved."""
+
+    path: Path = Path("torquecomp-state.bin")
+    #: Save interval, s (also saved on shutdown).
+    interval_s: float = 10.0
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        if self.interval_s <= 0:
+            raise ValueError("interval_s: must be positive (s)")
+
+
+@dataclass(frozen=True, slots=True)
+class Config:
+    """Everything the program receives; built only by `load_config`."""
+
+    source: Path
+    bus: BusConfig
+    contract: ContractConfig
+    vehicle: VehicleParams
+    estimator: Any  # firmware_py.laws.params.EstimatorParams
+    law_params: Mapping[str, Any]  # law name -> its params dataclass
+    loop: LoopConfig
+    persistence: PersistenceConfig
+
+
+T = TypeVar("T")
+
+
+def _describe(value: object) -> str:
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return "an array"
+    if isinstance(value, str):
+        return repr(value)
+    return f"{value!r} ({type(value).__name__})"
+
+
+def _coerce(file: str, key: str, value: object, hint: object) -> object:
+    """Check `value` against the annotation `hint`; return it in the field's type."""
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(file, key, _describe(value), "a number")
+        result = float(value)
+        if math.isnan(result):
+            raise ConfigError(file, key, "nan", "a number")
+        return result
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(file, key, _describe(value), "an integer")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(file, key, _describe(value), "true or false")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(file, key, _describe(value), "a string")
+        return value
+    if hint is Path:
+        if not isinstance(value, str) or not value:
+            raise ConfigError(file, key, _describe(value), "a path (string)")
+        path = Path(value)
+        return path if path.is_absolute() else (Path(file).parent / path)
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        (item, _ellipsis) = typing.get_args(hint)
+        if not isinstance(value, list):
+            raise ConfigError(file, key, _describe(value), "an array")
+        return tuple(_coerce(file, f"{key}[{i}]", v, item) for i, v in enumerate(value))
+    if origin in (Mapping, dict) or hint is types.MappingProxyType:
+        raise TypeError(f"mapping field {key} needs its own loader")
+    raise TypeError(f"unsupported field type {hint!r} for {key}")
+
+
+def build_dataclass(cls: type[T], table: object, file: str, prefix: str, **given: object) -> T:
+    """Fill dataclass `cls` from a TOML table, field by field, with errors naming `prefix.key`.
+
+    Fields listed in `given` are supplied by the caller (already built) and are not read.
+    """
+    if not isinstance(table, dict):
+        raise ConfigError(file, prefix, _describe(table), "a table")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(table) - set(fields) - set(given))
+    if unknown:
+        allowed = ", ".join(sorted(set(fields) - set(given)))
+        raise ConfigError(file, f"{prefix}.{unknown[0]}", "an unknown key", f"one of: {allowed}")
+    values: dict[str, object] = dict(given)
+    for name, f in fields.items():
+        if name in given:
+            continue
+        key = f"{prefix}.{name}" if prefix else name
+        if name not in table:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(file, key, "nothing (missing key)", f"a value of type {_type_name(hints[name])}")
+            continue
+        values[name] = _coerce(file, key, table[name], hints[name])
+    try:
+        return cls(**values)
+    except ValueError as exc:
+        message = str(exc)
+        field_name, _, why = message.partition(":")
+        if field_name.strip() in fields:
+            shown = values.get(field_name.strip(), "its default")
+            raise ConfigError(file, f"{prefix}.{field_name.strip()}", _describe(shown), why.strip()) from None
+        raise ConfigError(file, prefix, "inconsistent values", message) from None
+
+
+def _type_name(hint: object) -> str:
+    return getattr(hint, "__name__", str(hint))
+
+
+def _build_refs(file: str, table: object, prefix: str, allowed: Mapping[str, str]) -> dict[str, SignalRef]:
+    if not isinstance(table, dict):
+        raise ConfigError(file, prefix, _describe(table), "a table of signal references")
+    refs: dict[str, SignalRef] = {}
+    for name, ref in table.items():
+        if name not in allowed:
+            raise ConfigError(file, f"{prefix}.{name}", "an unknown quantity", f"one of: {', '.join(allowed)}")
+        refs[name] = build_dataclass(SignalRef, ref, file, f"{prefix}.{name}")
+    return refs
+
+
+def _build_contract(file: str, table: object) -> ContractConfig:
+    if not isinstance(table, dict):
+        raise ConfigError(file, "contract", _describe(table), "a table")
+    inputs = _build_refs(file, table.get("inputs", {}), "contract.inputs", QUANTITY_UNITS)
+    outputs = _build_refs(file, table.get("outputs", {}), "contract.outputs", OUTPUT_QUANTITIES)
+    rules_table = table.get("messages", {})
+    if not isinstance(rules_table, dict):
+        raise ConfigError(file, "contract.messages", _describe(rules_table), "a table of message rules")
+    rules = {
+        name: build_dataclass(MessageRule, rule, file, f"contract.messages.{name}")
+        for name, rule in rules_table.items()
+    }
+    rest = {k: v for k, v in table.items() if k not in ("inputs", "outputs", "messages")}
+    return build_dataclass(
+        ContractConfig, rest, file, "contract", inputs=inputs, outputs=outputs, messages=rules
+    )
+
+
+def _build_estimator(file: str, table: object) -> tuple[Any, dict[str, Any]]:
+    from .laws import LAWS
+    from .laws.params import LAW_PARAMS, EstimatorParams
+
+    if not isinstance(table, dict):
+        raise ConfigError(file, "estimator", _describe(table), "a table")
+    law_tables = {k: v for k, v in table.items() if k in LAW_PARAMS}
+    rest = {k: v for k, v in table.items() if k not in LAW_PARAMS}
+    estimator = build_dataclass(EstimatorParams, rest, file, "estimator")
+    if estimator.law not in LAWS:
+        raise ConfigError(file, "estimator.law", repr(estimator.law), f"one of: {', '.join(sorted(LAWS))}")
+    law_params = {
+        name: build_dataclass(cls, law_tables.get(name, {}), file, f"estimator.{name}")
+        for name, cls in LAW_PARAMS.items()
+    }
+    return estimator, law_params
+
+
+_TOP_LEVEL = ("bus", "contract", "vehicle", "estimator", "loop", "persistence")
+
+
+def parse_config(text: str, file: str) -> Config:
+    """Build a `Config` from TOML `text`; `file` names it in errors and anchors relative paths."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(file, "", f"invalid TOML ({exc})", "a TOML document") from None
+    for key in doc:
+        if key not in _TOP_LEVEL:
+            raise ConfigError(file, key, "an unknown table", f"one of: {', '.join(_TOP_LEVEL)}")
+    if "contract" not in doc:
+        raise ConfigError(file, "contract", "nothing (missing table)", "the [contract] table")
+    estimator, law_params = _build_estimator(file, doc.get("estimator", {}))
+    config = Config(
+        source=Path(file),
+        bus=build_dataclass(BusConfig, doc.get("bus", {}), file, "bus"),
+        contract=_build_contract(file, doc["contract"]),
+        vehicle=build_dataclass(VehicleParams, doc.get("vehicle", {}), file, "vehicle"),
+        estimator=estimator,
+        law_params=law_params,
+        loop=build_dataclass(LoopConfig, doc.get("loop", {}), file, "loop"),
+        persistence=build_dataclass(PersistenceConfig, doc.get("persistence", {}), file, "persistence"),
+    )
+    return config
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate the configuration file at `path`."""
+    file = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(file, "", "no such file", "a readable TOML file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(file, "", f"an unreadable file ({exc})", "a readable UTF-8 TOML file") from None
+    return parse_config(text, file)
+
+
+def default_config_path() -> Path:
+    """The shipped configuration for the project's own DBC (package data of `torquecomp_contract`)."""
+    import importlib.resources
+
+    return Path(str(importlib.resources.files("torquecomp_contract") / "torquecomp.toml"))
+
+
+def replace_bus(config: Config, **changes: object) -> Config:
+    """A copy of `config` with bus settings overridden (command-line options win over the file)."""
+    values = {k: v for k, v in changes.items() if v is not None}
+    if not values:
+        return config
+    return dataclasses.replace(config, bus=dataclasses.replace(config.bus, **values))  # type: ignore[arg-type]

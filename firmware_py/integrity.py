@@ -1,0 +1,140 @@
+"""Checksum and alive-counter rules ("integrity profiles"), pluggable per vehicle.
+
+A profile computes a message's checksum from its identifier and payload, with the
+checksum field itself masked out, and says how the alive counter advances. The
+codec calls it once per frame, so the functions work on the frame's own buffer and
+allocate nothing.
+
+Profiles shipped (select with `[contract] profile = NAME`, or per message):
+
+- ``torquecomp-crc8`` (the project's own): CRC-8 SAE J1850 (poly 0x1D, init 0xFF,
+  final XOR 0xFF) over the identifier, 2 bytes big-endian for an 11-bit ID or
+  4 bytes for a 29-bit ID, then the payload with the checksum field's bits zeroed.
+  The alive counter increments by 1 modulo 2**bits per transmission.
+- ``nibble-sum``: a maker-style 4-bit checksum, (16 - sum of the payload's nibbles) mod 16
+  with the checksum field zeroed (Hyundai uses this family on several frames).
+- ``id-sum``: a maker-style 8-bit sum, (DLC + both ID bytes + payload bytes) mod 256,
+  with the checksum field zeroed (Toyota's rule).
+- ``none``: no checksum and no counter check (for buses that have neither).
+
+A vehicle-specific rule is added by subclassing `IntegrityProfile` and calling
+`register_profile`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+
+def _crc8_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_J1850_TABLE = _crc8_table(0x1D)
+
+
+class IntegrityProfile:
+    """Base class: a checksum rule and a counter rule.
+
+    Subclasses override `checksum`. `checks_checksum` / `checks_counter` False
+    makes the codec skip that check for messages using this profile.
+    """
+
+    name = "base"
+    checks_checksum = True
+    checks_counter = True
+    #: Increment of the alive counter between consecutive frames.
+    counter_step = 1
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        """Checksum of `data` with each byte ANDed with `keep` (0 bits mask out the checksum field)."""
+        raise NotImplementedError
+
+    def next_counter(self, counter: int, modulus: int) -> int:
+        """The counter value that follows `counter` on a counter of `modulus` values."""
+        return (counter + self.counter_step) % modulus
+
+
+class Crc8J1850Profile(IntegrityProfile):
+    """The project's own profile, ``torquecomp-crc8`` (see the module docstring)."""
+
+    name = "torquecomp-crc8"
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        table = _J1850_TABLE
+        crc = 0xFF
+        if is_extended:
+            crc = table[crc ^ ((arbitration_id >> 24) & 0xFF)]
+            crc = table[crc ^ ((arbitration_id >> 16) & 0xFF)]
+        crc = table[crc ^ ((arbitration_id >> 8) & 0xFF)]
+        crc = table[crc ^ (arbitration_id & 0xFF)]
+        for i in range(len(data)):
+            crc = table[crc ^ (data[i] & keep[i])]
+        return crc ^ 0xFF
+
+
+class NibbleSumProfile(IntegrityProfile):
+    """``nibble-sum``: (16 - sum of payload nibbles) mod 16, checksum field zeroed."""
+
+    name = "nibble-sum"
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        total = 0
+        for i in range(len(data)):
+            b = data[i] & keep[i]
+            total += (b & 0x0F) + (b >> 4)
+        return (16 - (total & 0x0F)) & 0x0F
+
+
+class IdSumProfile(IntegrityProfile):
+    """``id-sum``: (DLC + ID high byte + ID low byte + payload bytes) mod 256, field zeroed."""
+
+    name = "id-sum"
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        total = len(data) + ((arbitration_id >> 8) & 0xFF) + (arbitration_id & 0xFF)
+        if is_extended:
+            total += ((arbitration_id >> 24) & 0xFF) + ((arbitration_id >> 16) & 0xFF)
+        for i in range(len(data)):
+            total += data[i] & keep[i]
+        return total & 0xFF
+
+
+class NoIntegrityProfile(IntegrityProfile):
+    """``none``: neither checksum nor counter is checked or written."""
+
+    name = "none"
+    checks_checksum = False
+    checks_counter = False
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        return 0
+
+
+_PROFILES: dict[str, Callable[[], IntegrityProfile]] = {
+    Crc8J1850Profile.name: Crc8J1850Profile,
+    NibbleSumProfile.name: NibbleSumProfile,
+    IdSumProfile.name: IdSumProfile,
+    NoIntegrityProfile.name: NoIntegrityProfile,
+}
+
+
+def register_profile(name: str, factory: Callable[[], IntegrityProfile]) -> None:
+    """Make a vehicle-specific profile selectable by `name` in the configuration."""
+    _PROFILES[name] = factory
+
+
+def profile_names() -> tuple[str, ...]:
+    """Names of the registered profiles, sorted."""
+    return tuple(sorted(_PROFILES))
+
+
+def get_profile(name: str) -> IntegrityProfile:
+    """A new instance of the profile registered as `name`; KeyError if none is."""
+    return _PROFILES[name]()
