@@ -103,8 +103,13 @@ class BitField:
         else:
             msb = (signal.start // 8) * 8 + (7 - signal.start % 8)
             shift = payload_bytes * 8 - msb - signal.length
-        return BitField(signal.byte_order != "little_endian", shift, signal.length, signal.is_signed,
-                        bool(signal.is_float))
+        return BitField(
+            signal.byte_order != "little_endian",
+            shift,
+            signal.length,
+            signal.is_signed,
+            bool(signal.is_float),
+        )
 
     def extract(self, le: int, be: int) -> int:
         """Raw unsigned bits of this field from the payload read both ways."""
@@ -121,11 +126,28 @@ class _Field:
     """One mapped signal of a received message, compiled."""
 
     __slots__ = (
-        "quantity", "big_endian", "shift", "mask", "sign_bit", "modulus", "is_float", "float_struct",
-        "int_struct", "gain", "bias", "raw_min", "raw_max", "si_min", "si_max", "is_int", "lookup",
+        "bias",
+        "big_endian",
+        "float_struct",
+        "gain",
+        "int_struct",
+        "is_float",
+        "is_int",
+        "lookup",
+        "mask",
+        "modulus",
+        "quantity",
+        "raw_max",
+        "raw_min",
+        "shift",
+        "si_max",
+        "si_min",
+        "sign_bit",
     )  # fmt: skip
 
-    def __init__(self, quantity: str, signal: Any, ref: SignalRef, payload_bytes: int, vehicle: VehicleParams):
+    def __init__(
+        self, quantity: str, signal: Any, ref: SignalRef, payload_bytes: int, vehicle: VehicleParams
+    ):
         bits = BitField.of(signal, payload_bytes)
         self.quantity = quantity
         self.big_endian = bits.big_endian
@@ -161,14 +183,43 @@ class RxMessage:
     """A received message: its compiled fields, integrity rule and validity state."""
 
     __slots__ = (
-        "name", "key", "arbitration_id", "is_extended", "length", "cycle_s", "timeout_s", "profile",
-        "check_checksum", "check_counter", "keep", "checksum_field", "counter_field", "counter_modulus",
-        "fields", "staged", "last_counter", "counter_fail", "counter_limit", "last_rx_s", "fresh",
-        "rejected", "accepted", "timeouts", "counter_skips", "has_net_parts",
+        "accepted",
+        "arbitration_id",
+        "check_checksum",
+        "check_counter",
+        "checksum_field",
+        "counter_fail",
+        "counter_field",
+        "counter_limit",
+        "counter_modulus",
+        "counter_skips",
+        "cycle_s",
+        "fields",
+        "fresh",
+        "has_net_parts",
+        "is_extended",
+        "keep",
+        "key",
+        "last_counter",
+        "last_rx_s",
+        "length",
+        "name",
+        "profile",
+        "rejected",
+        "staged",
+        "timeout_s",
+        "timeouts",
     )  # fmt: skip
 
-    def __init__(self, message: Any, rule: MessageRule, contract: ContractConfig, profile: IntegrityProfile,
-                 fields: list[_Field], cycle_s: float) -> None:
+    def __init__(
+        self,
+        message: Any,
+        rule: MessageRule,
+        contract: ContractConfig,
+        profile: IntegrityProfile,
+        fields: list[_Field],
+        cycle_s: float,
+    ) -> None:
         self.name: str = message.name
         self.arbitration_id: int = message.frame_id
         self.is_extended: bool = bool(message.is_extended_frame)
@@ -176,7 +227,7 @@ class RxMessage:
         self.length: int = message.length
         self.cycle_s = cycle_s
         multiple = rule.timeout_multiple or contract.timeout_multiple
-        self.timeout_s = multiple * cycle_s
+        self.timeout_s = multiple * cycle_s + 1e-6  # exactly `multiple` cycles is still fresh
         self.profile = profile
         checksum_name = rule.checksum_signal or contract.checksum_signal
         counter_name = rule.counter_signal or contract.counter_signal
@@ -206,12 +257,30 @@ class TxMessage:
     """A transmitted message: its compiled fields and the preallocated payload buffer."""
 
     __slots__ = (
-        "name", "arbitration_id", "is_extended", "length", "cycle_s", "profile", "keep", "buffer",
-        "fields", "checksum_field", "counter_field", "counter_modulus", "counter",
+        "arbitration_id",
+        "buffer",
+        "checksum_field",
+        "counter",
+        "counter_field",
+        "counter_modulus",
+        "cycle_s",
+        "fields",
+        "is_extended",
+        "keep",
+        "length",
+        "name",
+        "profile",
     )  # fmt: skip
 
-    def __init__(self, message: Any, profile: IntegrityProfile, fields: list[tuple[str, BitField, float, float,
-                 float, float]], checksum: Any, counter: Any, cycle_s: float) -> None:
+    def __init__(
+        self,
+        message: Any,
+        profile: IntegrityProfile,
+        fields: list[tuple[str, BitField, float, float, float, float]],
+        checksum: Any,
+        counter: Any,
+        cycle_s: float,
+    ) -> None:
         self.name: str = message.name
         self.arbitration_id: int = message.frame_id
         self.is_extended: bool = bool(message.is_extended_frame)
@@ -279,8 +348,9 @@ def load_dbc(path: Path) -> Any:
         raise ConfigError(str(path), "", "no such file", "a DBC file") from None
     except Exception as exc:  # cantools raises many unrelated types for bad input
         text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(str(path), "", f"a DBC that does not load ({text})",
-                          "a DBC that cantools loads with strict=True") from None
+        raise ConfigError(
+            str(path), "", f"a DBC that does not load ({text})", "a DBC that cantools loads with strict=True"
+        ) from None
 
 
 class FrameCodec:
@@ -295,7 +365,9 @@ class FrameCodec:
         all_valid: every mapped message is fresh and below its counter hysteresis limit.
     """
 
-    def __init__(self, dbc: Any, contract: ContractConfig, vehicle: VehicleParams, dbc_file: str = "") -> None:
+    def __init__(
+        self, dbc: Any, contract: ContractConfig, vehicle: VehicleParams, dbc_file: str = ""
+    ) -> None:
         self.dbc = dbc
         self.measurement = Measurement()
         self.outputs = OutputRecord()
@@ -323,15 +395,20 @@ class FrameCodec:
         try:
             return dbc.get_message_by_name(name)
         except KeyError:
-            raise ConfigError(cfg, key, f"message {name!r}, which the DBC lacks",
-                              "a message defined in the DBC") from None
+            raise ConfigError(
+                cfg, key, f"message {name!r}, which the DBC lacks", "a message defined in the DBC"
+            ) from None
 
     @staticmethod
     def _signal(message: Any, name: str, cfg: str, key: str) -> Any:
         signal = _find_signal(message, name)
         if signal is None:
-            raise ConfigError(cfg, key, f"signal {name!r}, which message {message.name} lacks",
-                              f"one of: {', '.join(s.name for s in message.signals)}")
+            raise ConfigError(
+                cfg,
+                key,
+                f"signal {name!r}, which message {message.name} lacks",
+                f"one of: {', '.join(s.name for s in message.signals)}",
+            )
         if signal.multiplexer_ids:
             raise ConfigError(cfg, key, f"multiplexed signal {name!r}", "a signal outside any multiplexer")
         return signal
@@ -348,8 +425,12 @@ class FrameCodec:
         if rule.cycle_time_s > 0:
             return rule.cycle_time_s
         if not message.cycle_time:
-            raise ConfigError(cfg, key, f"message {message.name} without GenMsgCycleTime",
-                              "a cycle time in the DBC or contract.messages.NAME.cycle_time_s")
+            raise ConfigError(
+                cfg,
+                key,
+                f"message {message.name} without GenMsgCycleTime",
+                "a cycle time in the DBC or contract.messages.NAME.cycle_time_s",
+            )
         return float(message.cycle_time) / 1000.0
 
     def _build_rx(self, dbc: Any, contract: ContractConfig, vehicle: VehicleParams, cfg: str) -> None:
@@ -357,25 +438,38 @@ class FrameCodec:
         missing = [q for q in REQUIRED_INPUTS if q not in inputs]
         if "engine_torque_nominal_nm" not in inputs:
             missing += [q for q in _NET_TORQUE_PARTS if q not in inputs]
-        missing += [f"wheel_speed_{w}_rad_s" for w in vehicle.driven_wheels
-                    if f"wheel_speed_{w}_rad_s" not in inputs]
+        missing += [
+            f"wheel_speed_{w}_rad_s" for w in vehicle.driven_wheels if f"wheel_speed_{w}_rad_s" not in inputs
+        ]
         if missing:
-            raise ConfigError(cfg, f"contract.inputs.{missing[0]}", "nothing (quantity not mapped)",
-                              "a mapping {message, signal, unit} (the nominal net torque may instead "
-                              "come from its three parts)")
+            raise ConfigError(
+                cfg,
+                f"contract.inputs.{missing[0]}",
+                "nothing (quantity not mapped)",
+                "a mapping {message, signal, unit} (the nominal net torque may instead "
+                "come from its three parts)",
+            )
         by_message: dict[str, list[_Field]] = {}
         for quantity, ref in inputs.items():
             key = f"contract.inputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)
             signal = self._signal(message, ref.signal, cfg, key)
             rule = contract.messages.get(message.name, MessageRule())
-            if signal.name in (rule.checksum_signal or contract.checksum_signal,
-                               rule.counter_signal or contract.counter_signal):
+            if signal.name in (
+                rule.checksum_signal or contract.checksum_signal,
+                rule.counter_signal or contract.counter_signal,
+            ):
                 raise ConfigError(cfg, key, f"the integrity signal {signal.name!r}", "a data signal")
             if ref.lookup and (signal.scale != 1 or signal.offset != 0 or signal.is_float):
-                raise ConfigError(cfg, f"{key}.lookup", "a lookup on a scaled signal",
-                                  "a lookup only on an integer signal with scale 1, offset 0")
-            by_message.setdefault(message.name, []).append(_Field(quantity, signal, ref, message.length, vehicle))
+                raise ConfigError(
+                    cfg,
+                    f"{key}.lookup",
+                    "a lookup on a scaled signal",
+                    "a lookup only on an integer signal with scale 1, offset 0",
+                )
+            by_message.setdefault(message.name, []).append(
+                _Field(quantity, signal, ref, message.length, vehicle)
+            )
         for name, rule_key in ((n, f"contract.messages.{n}") for n in contract.messages):
             self._message(dbc, name, cfg, rule_key)
         for name, fields in by_message.items():
@@ -384,8 +478,14 @@ class FrameCodec:
             profile_name = rule.profile or contract.profile
             key = f"contract.messages.{name}.profile" if rule.profile else "contract.profile"
             profile = self._profile(profile_name, cfg, key)
-            rx = RxMessage(message, rule, contract, profile, fields,
-                           self._cycle_s(message, rule, cfg, f"contract.messages.{name}"))
+            rx = RxMessage(
+                message,
+                rule,
+                contract,
+                profile,
+                fields,
+                self._cycle_s(message, rule, cfg, f"contract.messages.{name}"),
+            )
             self.rx[rx.key] = rx
 
     def _build_tx(self, dbc: Any, contract: ContractConfig, cfg: str) -> None:
@@ -421,8 +521,16 @@ class FrameCodec:
                 checksum = None
             if not profile.checks_counter:
                 counter = None
-            tx.append(TxMessage(message, profile, fields, checksum, counter,
-                                self._cycle_s(message, rule, cfg, f"contract.messages.{name}")))
+            tx.append(
+                TxMessage(
+                    message,
+                    profile,
+                    fields,
+                    checksum,
+                    counter,
+                    self._cycle_s(message, rule, cfg, f"contract.messages.{name}"),
+                )
+            )
         self.tx = tuple(tx)
 
     # -- hot path: decoding ---------------------------------------------------------------------------
@@ -469,8 +577,9 @@ class FrameCodec:
                 rx.rejected[R_COUNTER] += 1
                 return False
         staged = rx.staged
-        i = 0
-        for f in rx.fields:
+        fields = rx.fields
+        for i in range(len(fields)):  # an index, not enumerate(): no tuple per field
+            f = fields[i]
             raw = ((be if f.big_endian else le) >> f.shift) & f.mask
             if f.is_float:
                 value = f.float_struct.unpack(f.int_struct.pack(raw))[0]
@@ -498,14 +607,14 @@ class FrameCodec:
                 rx.rejected[R_RANGE] += 1
                 return False
             staged[i] = si
-            i += 1
         m = self.measurement
-        i = 0
-        for f in rx.fields:
+        for i in range(len(fields)):
+            f = fields[i]
             setattr(m, f.quantity, int(staged[i]) if f.is_int else staged[i])
-            i += 1
         if self._combine_net and rx.has_net_parts:
-            m.engine_torque_nominal_nm = m.engine_torque_indicated_nm + m.isg_torque_nm - m.engine_torque_friction_nm
+            m.engine_torque_nominal_nm = (
+                m.engine_torque_indicated_nm + m.isg_torque_nm - m.engine_torque_friction_nm
+            )
         m.t_s = t_s
         rx.accepted += 1
         rx.last_rx_s = t_s
@@ -549,7 +658,7 @@ class FrameCodec:
                 raw_f = lo
             elif raw_f > hi:
                 raw_f = hi
-            raw = int(round(raw_f)) & bits.mask
+            raw = round(raw_f) & bits.mask
             if bits.big_endian:
                 be |= raw << bits.shift
             else:

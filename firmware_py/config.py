@@ -237,7 +237,9 @@ def build_dataclass(cls: type[T], table: object, file: str, prefix: str, **given
         key = f"{prefix}.{name}" if prefix else name
         if name not in table:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(file, key, "nothing (missing key)", f"a value of type {_type_name(hints[name])}")
+                raise ConfigError(
+                    file, key, "nothing (missing key)", f"a value of type {_type_name(hints[name])}"
+                )
             continue
         values[name] = _coerce(file, key, table[name], hints[name])
     try:
@@ -261,7 +263,9 @@ def _build_refs(file: str, table: object, prefix: str, allowed: Mapping[str, str
     refs: dict[str, SignalRef] = {}
     for name, ref in table.items():
         if name not in allowed:
-            raise ConfigError(file, f"{prefix}.{name}", "an unknown quantity", f"one of: {', '.join(allowed)}")
+            raise ConfigError(
+                file, f"{prefix}.{name}", "an unknown quantity", f"one of: {', '.join(allowed)}"
+            )
         refs[name] = build_dataclass(SignalRef, ref, file, f"{prefix}.{name}")
     return refs
 
@@ -295,7 +299,7 @@ def _build_estimator(file: str, table: object) -> tuple[Any, dict[str, Any]]:
     estimator = build_dataclass(EstimatorParams, rest, file, "estimator")
     if estimator.law not in LAWS:
         raise ConfigError(file, "estimator.law", repr(estimator.law), f"one of: {', '.join(sorted(LAWS))}")
-    law_params = {
+    law_params: dict[str, Any] = {
         name: build_dataclass(cls, law_tables.get(name, {}), file, f"estimator.{name}")
         for name, cls in LAW_PARAMS.items()
     }

@@ -55,9 +55,11 @@ def read_frames(path: str | Path, stats: LogStats) -> Iterator[tuple[float, int,
         raise LogFormatError(f"{path}: no such log file")
     suffix, compressed = _suffixes(path)
     if suffix == ".log":
-        opener: IO[str] = (gzip.open(path, "rt", encoding="ascii", errors="replace") if compressed
-                           else path.open("r", encoding="ascii", errors="replace"))
-        with opener as lines:
+        with (
+            gzip.open(path, "rt", encoding="ascii", errors="replace")
+            if compressed
+            else path.open("r", encoding="ascii", errors="replace")
+        ) as lines:
             yield from _read_candump(lines, stats)
         return
     if suffix not in PYTHON_CAN_SUFFIXES:
@@ -83,14 +85,14 @@ def _read_candump(lines: IO[str], stats: LogStats) -> Iterator[tuple[float, int,
             stats.skipped += 1
             continue
         stats.frames += 1
-        yield frame  # type: ignore[misc]
+        yield frame
 
 
 _SKIP = (0.0, -1, b"")
 
 
 def _parse_candump_line(line: str) -> tuple[float, int, bytes] | None:
-    """One candump -L line, ``(ts) channel ID#DATA``; None when malformed, `_SKIP` for remote/error."""
+    """One candump -L line, ``(ts) channel ID#DATA [R|T]``; None when malformed, `_SKIP` for remote/error."""
     if line[0] != "(":
         return None
     close = line.find(")")
@@ -101,7 +103,8 @@ def _parse_candump_line(line: str) -> tuple[float, int, bytes] | None:
     except ValueError:
         return None
     parts = line[close + 1 :].split()
-    if len(parts) != 2:
+    # python-can's writer appends a direction flag (R received, T transmitted).
+    if len(parts) != 2 and not (len(parts) == 3 and parts[2] in ("R", "T")):
         return None
     ident, sep, payload = parts[1].partition("#")
     if not sep or not ident or len(ident) not in (3, 8):

@@ -60,18 +60,22 @@ def _list(args: argparse.Namespace) -> int:
             sign = "s" if s.is_signed else "u"
             unit = s.unit or ""
             rng = f"[{s.minimum:g}, {s.maximum:g}]" if s.minimum is not None and s.maximum is not None else ""
-            print(f"    {s.name:<18} bit {s.start:>2} len {s.length:>2} {order} {sign}  x{s.scale:g}"
-                  f"{'+' + format(s.offset, 'g') if s.offset else ''} {unit:<5} {rng:<22}"
-                  f" {mapped.get((message.name, s.name), '')}")
+            print(
+                f"    {s.name:<18} bit {s.start:>2} len {s.length:>2} {order} {sign}  x{s.scale:g}"
+                f"{'+' + format(s.offset, 'g') if s.offset else ''} {unit:<5} {rng:<22}"
+                f" {mapped.get((message.name, s.name), '')}"
+            )
     return 0
 
 
 def _check(args: argparse.Namespace) -> int:
     config = config_from(args)
     codec = _codec(config)
-    print(f"OK: {config.source}: DBC {config.contract.dbc}: {len(codec.rx)} messages read, "
-          f"{len(codec.tx)} sent, {len(config.contract.inputs)} inputs and "
-          f"{len(config.contract.outputs)} outputs mapped")
+    print(
+        f"OK: {config.source}: DBC {config.contract.dbc}: {len(codec.rx)} messages read, "
+        f"{len(codec.tx)} sent, {len(config.contract.inputs)} inputs and "
+        f"{len(config.contract.outputs)} outputs mapped"
+    )
     return 0
 
 
@@ -113,17 +117,21 @@ def _decode(args: argparse.Namespace) -> int:
         "skipped_frames": stats.skipped,
         "read_error": stats.error or None,
         "messages": codec.per_message(),
-        "quantities": {q: {"min": r[0], "max": r[1], "last": r[2]} for q, r in ranges.items() if r[0] <= r[1]},
+        "quantities": {
+            q: {"min": r[0], "max": r[1], "last": r[2]} for q, r in ranges.items() if r[0] <= r[1]
+        },
     }
     if args.json:
         json.dump(report, sys.stdout, indent=1, allow_nan=False, default=str)
         print()
         return 0
-    print(f"{args.log}: {stats.frames} frames, {report['accepted']} accepted, "
-          f"{codec.rejected_total()} rejected, {codec.unknown_frames} with unmapped IDs, "
-          f"{stats.malformed} malformed lines" + (f" (first at line {stats.first_malformed_line})"
-                                                  if stats.malformed else "")
-          + f", {stats.skipped} remote/error frames skipped")
+    print(
+        f"{args.log}: {stats.frames} frames, {report['accepted']} accepted, "
+        f"{codec.rejected_total()} rejected, {codec.unknown_frames} with unmapped IDs, "
+        f"{stats.malformed} malformed lines"
+        + (f" (first at line {stats.first_malformed_line})" if stats.malformed else "")
+        + f", {stats.skipped} remote/error frames skipped"
+    )
     if stats.error:
         print(f"warning: {stats.error}")
     header = ["message", "accepted", *REJECTION_REASONS, "counter_skips", "timeouts"]

@@ -1,0 +1,168 @@
+"""The fixed-step compensator loop: frames in, one estimator step per period, output frames out.
+
+`CompensatorLoop` has no clock and no bus: callers hand it frames with their
+receive times and call `step(t_s)` once per period, so one loop serves live
+operation (`firmware_py.daemon`, monotonic clock), replay (`replay_frames`, the
+log's own timestamps) and the bench. `Schedule` keeps the absolute period grid.
+
+`CompensatorLoop.step` does not include decoding (frames are decoded as they
+arrive, by `receive`); it checks timeouts, runs the estimator, fills the output
+record and encodes the output frames that are due into their preallocated
+buffers. In steady state neither `receive` nor `step` allocates memory that
+outlives the call (tests/test_loop_alloc.py asserts it with tracemalloc and gc).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from typing import Protocol
+
+from .codec import FrameCodec
+from .estimator import Estimator
+
+
+class FrameSink(Protocol):
+    """Where output frames go. `send` returns False when the frame could not be sent."""
+
+    def send(self, arbitration_id: int, is_extended: bool, data: bytearray, t_s: float) -> bool: ...
+
+
+class NullSink:
+    """A sink that drops every frame (for benchmarks and tests of the step alone)."""
+
+    def send(self, arbitration_id: int, is_extended: bool, data: bytearray, t_s: float) -> bool:
+        return True
+
+
+class Schedule:
+    """An absolute period grid: deadlines at t0 + k·period, lateness never accumulated.
+
+    `advance(now_s)` moves to the next deadline after a step; if `now_s` is already
+    past it (the step overran), the missed deadlines are skipped, counted in
+    `overruns`, and the grid is kept (no drift).
+    """
+
+    __slots__ = ("k", "next_s", "overruns", "period_s", "t0_s")
+
+    def __init__(self, t0_s: float, period_s: float) -> None:
+        self.t0_s = t0_s
+        self.period_s = period_s
+        self.k = 1
+        self.next_s = t0_s + period_s
+        self.overruns = 0
+
+    def advance(self, now_s: float) -> None:
+        """Set the next deadline after the one just served, skipping those already missed."""
+        self.k += 1
+        deadline = self.t0_s + self.k * self.period_s
+        if now_s > deadline:
+            missed = math.floor((now_s - deadline) / self.period_s) + 1
+            self.overruns += missed
+            self.k += missed
+            deadline = self.t0_s + self.k * self.period_s
+        self.next_s = deadline
+
+
+class CompensatorLoop:
+    """decode -> step -> encode; see the module docstring.
+
+    Attributes:
+        steps: estimator steps run.
+        overruns: periods missed (set by the driver that owns the clock).
+        send_failures: output frames the sink refused.
+        bus_ok: False while the sink refuses frames (the estimator reports DEGRADED).
+    """
+
+    def __init__(self, codec: FrameCodec, estimator: Estimator, period_s: float, sink: FrameSink) -> None:
+        self.codec = codec
+        self.estimator = estimator
+        self.period_s = period_s
+        self.sink = sink
+        self.tx = codec.tx
+        self.tx_every = tuple(max(1, round(tx.cycle_s / period_s)) for tx in codec.tx)
+        self._tx_range = range(len(self.tx))
+        self.steps = 0
+        self.overruns = 0
+        self.send_failures = 0
+        self.bus_ok = True
+        self.bus_error = False
+
+    def receive(self, key: int, data: bytes | bytearray, t_s: float) -> bool:
+        """Decode one received frame (see `FrameCodec.decode`). True if accepted."""
+        return self.codec.decode(key, data, t_s)
+
+    def step(self, t_s: float) -> None:
+        """Run one period at time `t_s`, s: timeouts, estimator step, due output frames."""
+        codec = self.codec
+        est = self.estimator
+        codec.check_timeouts(t_s)
+        est.step(
+            codec.measurement,
+            self.period_s,
+            codec.all_valid,
+            codec.all_fresh,
+            self.bus_ok and not self.bus_error,
+        )
+        out = codec.outputs
+        out.c_hat = est.c_hat
+        out.compensated_torque_nm = est.compensated_torque_nm
+        out.state = est.state
+        out.reason = est.reason
+        out.excitation = est.excitation
+        out.rejected_frames = codec.rejected_total()
+        out.timeout_events = codec.timeout_events
+        out.overruns = self.overruns
+        out.adapt_periods = est.adapt_periods
+        steps = self.steps
+        sent_ok = True
+        for i in self._tx_range:
+            if steps % self.tx_every[i] == 0:
+                tx = self.tx[i]
+                if not self.sink.send(tx.arbitration_id, tx.is_extended, codec.encode(tx), t_s):
+                    self.send_failures += 1
+                    sent_ok = False
+        self.bus_ok = sent_ok
+        self.steps = steps + 1
+
+
+#: A gap in a log longer than this, s, jumps the schedule instead of stepping through it.
+MAX_LOG_GAP_S = 5.0
+
+
+def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, bytes]]) -> int:
+    """Run `loop` over `frames` on their own timestamps, as fast as possible. Returns schedule jumps.
+
+    Steps fall on the grid t0 + k·period, t0 the first frame's time; each step runs
+    before the first frame at or after its time is decoded. A gap longer than
+    `MAX_LOG_GAP_S` (or time running backwards by more) steps once past the timeouts
+    and restarts the grid at the next frame, rather than stepping through hours.
+    """
+    period = loop.period_s
+    schedule: Schedule | None = None
+    jumps = 0
+    step = loop.step
+    receive = loop.codec.decode
+    for t_s, key, data in frames:
+        if schedule is None:
+            schedule = Schedule(t_s, period)
+        next_s = schedule.next_s
+        if t_s >= next_s:
+            if t_s - next_s > MAX_LOG_GAP_S:
+                step(next_s)
+                step(t_s - period)  # every message is stale by now: timeouts registered
+                schedule = Schedule(t_s, period)
+                jumps += 1
+            else:
+                while t_s >= next_s:
+                    step(next_s)
+                    schedule.k += 1
+                    next_s = schedule.t0_s + schedule.k * period
+                schedule.next_s = next_s
+        elif t_s < next_s - period - MAX_LOG_GAP_S:
+            schedule = Schedule(t_s, period)
+            jumps += 1
+        receive(key, data, t_s)
+    if schedule is not None:
+        step(schedule.next_s)
+    return jumps

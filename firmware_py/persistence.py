@@ -1,0 +1,121 @@
+"""Saving and restoring the learned state (Ĉ and the law's state), safe against a kill at any moment.
+
+File format, version 1, little-endian:
+
+    magic    4 bytes  b"TQCS"
+    version  u16      1
+    name_len u8       length of the law's name
+    name     bytes    the law's name, ASCII
+    count    u16      number of state values
+    values   f64 * count   the law's `export_state()` (Ĉ first)
+    crc32    u32      zlib.crc32 of every byte above
+
+`save_state` writes a temporary file in the same directory, fsyncs it, renames it
+over the old file (atomic on POSIX) and fsyncs the directory: a reader sees either
+the old complete file or the new complete file, never a mix. `load_state` returns
+None with a reason for a missing, truncated, corrupt, foreign or implausible file;
+the caller then starts from the configured initial value and logs the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import zlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+MAGIC = b"TQCS"
+VERSION = 1
+_HEADER = struct.Struct("<4sHB")
+_COUNT = struct.Struct("<H")
+_CRC = struct.Struct("<I")
+MAX_VALUES = 256
+
+
+@dataclass(frozen=True, slots=True)
+class SavedState:
+    """A state read back from disk: the law it belongs to and its exported values (Ĉ first)."""
+
+    law: str
+    values: tuple[float, ...]
+
+
+def encode_state(law: str, values: Sequence[float]) -> bytes:
+    """The file's bytes for `law` and its state `values`."""
+    name = law.encode("ascii")
+    if not 0 < len(name) < 256 or not 0 < len(values) <= MAX_VALUES:
+        raise ValueError("law name must be 1-255 ASCII bytes and 1-256 values")
+    body = _HEADER.pack(MAGIC, VERSION, len(name)) + name + _COUNT.pack(len(values))
+    body += struct.pack(f"<{len(values)}d", *values)
+    return body + _CRC.pack(zlib.crc32(body))
+
+
+def decode_state(blob: bytes) -> SavedState:
+    """Parse file bytes; ValueError with the reason if they are not a complete, intact state."""
+    if len(blob) < _HEADER.size + _COUNT.size + _CRC.size:
+        raise ValueError(f"truncated ({len(blob)} bytes)")
+    body, (crc,) = blob[: -_CRC.size], _CRC.unpack(blob[-_CRC.size :])
+    if zlib.crc32(body) != crc:
+        raise ValueError("checksum mismatch (corrupt or truncated)")
+    magic, version, name_len = _HEADER.unpack_from(body)
+    if magic != MAGIC:
+        raise ValueError("not a torquecomp state file")
+    if version != VERSION:
+        raise ValueError(f"version {version}, expected {VERSION}")
+    offset = _HEADER.size
+    name = body[offset : offset + name_len]
+    offset += name_len
+    (count,) = _COUNT.unpack_from(body, offset)
+    offset += _COUNT.size
+    if len(body) != offset + 8 * count or count == 0:
+        raise ValueError("length does not match the value count")
+    values = struct.unpack_from(f"<{count}d", body, offset)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("non-finite value")
+    return SavedState(name.decode("ascii", errors="replace"), tuple(values))
+
+
+def save_state(path: Path, law: str, values: Sequence[float]) -> None:
+    """Write the state atomically (temporary file, fsync, rename, fsync of the directory)."""
+    blob = encode_state(law, values)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    try:
+        view = memoryview(blob)
+        while view:
+            view = view[os.write(fd, view) :]
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+    dir_fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dir_fd)
+    finally:
+        os.close(dir_fd)
+
+
+def load_state(path: Path, law: str, c_min: float, c_max: float) -> tuple[SavedState | None, str]:
+    """Read the state saved for `law`; (None, reason) when it is missing or unusable.
+
+    Ĉ (the first value) must lie in [c_min, c_max]; a state saved by another law is refused.
+    """
+    try:
+        blob = path.read_bytes()
+    except FileNotFoundError:
+        return None, f"{path}: no saved state"
+    except OSError as exc:
+        return None, f"{path}: unreadable ({exc.strerror})"
+    try:
+        state = decode_state(blob)
+    except ValueError as exc:
+        return None, f"{path}: unusable saved state: {exc}"
+    if state.law != law:
+        return None, f"{path}: saved by law {state.law!r}, running {law!r}"
+    if not c_min <= state.values[0] <= c_max:
+        return None, f"{path}: saved C^ {state.values[0]!r} outside [{c_min}, {c_max}]"
+    return state, ""

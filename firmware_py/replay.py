@@ -1,0 +1,135 @@
+"""Replaying a log through the compensator: the trajectory recorder, the candump sink, the summary."""
+
+from __future__ import annotations
+
+import time
+from array import array
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+from .config import Config
+from .logs import LogStats, read_frames
+from .loop import CompensatorLoop, replay_frames
+from .states import EstReason, EstState
+from .wiring import Compensator, build_compensator
+
+#: Columns of trajectory.csv, in order (SI units; state and reason as DBC codes).
+TRAJECTORY_COLUMNS = (
+    "t_s", "c_hat", "compensated_torque_nm", "nominal_torque_nm", "state", "reason", "excitation",
+    "engine_speed_rad_s", "motor_speed_rad_s", "wheel_speed_rad_s", "motor_torque_nm", "engine_clutch_state",
+)  # fmt: skip
+
+
+class CandumpSink:
+    """Output frames as candump -L lines, kept in memory or written to a stream."""
+
+    def __init__(self, channel: str = "vcan0", stream: IO[str] | None = None) -> None:
+        self.channel = channel
+        self.stream = stream
+        self.frames = 0
+
+    def send(self, arbitration_id: int, is_extended: bool, data: bytearray, t_s: float) -> bool:
+        self.frames += 1
+        if self.stream is not None:
+            ident = f"{arbitration_id:08X}" if is_extended else f"{arbitration_id:03X}"
+            self.stream.write(f"({t_s:.6f}) {self.channel} {ident}#{data.hex().upper()}\n")
+        return True
+
+
+class RecordingLoop(CompensatorLoop):
+    """A loop that also records the trajectory after every step (replay and bench only)."""
+
+    def attach_recorder(self) -> None:
+        self.columns = {name: array("d") for name in TRAJECTORY_COLUMNS}
+        self._wheels = tuple(f"wheel_speed_{w}_rad_s" for w in self.estimator.vehicle.driven_wheels)
+
+    def step(self, t_s: float) -> None:
+        super().step(t_s)
+        c = self.columns
+        est = self.estimator
+        m = self.codec.measurement
+        c["t_s"].append(t_s)
+        c["c_hat"].append(est.c_hat)
+        c["compensated_torque_nm"].append(est.compensated_torque_nm)
+        c["nominal_torque_nm"].append(m.engine_torque_nominal_nm)
+        c["state"].append(float(est.state))
+        c["reason"].append(float(est.reason))
+        c["excitation"].append(est.excitation)
+        c["engine_speed_rad_s"].append(m.engine_speed_rad_s)
+        c["motor_speed_rad_s"].append(m.motor_speed_rad_s)
+        c["wheel_speed_rad_s"].append(sum(getattr(m, w) for w in self._wheels) / len(self._wheels))
+        c["motor_torque_nm"].append(m.motor_torque_nm)
+        c["engine_clutch_state"].append(float(m.engine_clutch_state))
+
+
+@dataclass(slots=True)
+class ReplayResult:
+    """What a replay did; `summary()` is the `--json` object."""
+
+    log: str
+    compensator: Compensator
+    stats: LogStats
+    elapsed_s: float
+    schedule_jumps: int
+
+    def summary(self) -> dict[str, Any]:
+        est = self.compensator.estimator
+        codec = self.compensator.codec
+        return {
+            "log": self.log,
+            "law": est.law.name,
+            "c0": self.compensator.config.estimator.c0,
+            "frames": self.stats.frames,
+            "steps": self.compensator.loop.steps,
+            "c_hat_final": est.c_hat,
+            "state_final": EstState(est.state).name,
+            "reason_final": EstReason(est.reason).name,
+            "adapting_steps": est.adapting_steps,
+            "adapt_periods": est.adapt_periods,
+            "rejected": codec.rejection_counts(),
+            "malformed_lines": self.stats.malformed,
+            "skipped_frames": self.stats.skipped,
+            "read_error": self.stats.error or None,
+            "schedule_jumps": self.schedule_jumps,
+            "elapsed_s": self.elapsed_s,
+        }
+
+
+def run_replay(
+    config: Config, log: str | Path, out_dir: Path | None = None, record: bool = False
+) -> ReplayResult:
+    """Replay `log` through a fresh compensator built from `config`.
+
+    With `out_dir`, writes `trajectory.csv` and `output.log` (the output frames, candump -L)
+    there; `record` keeps the trajectory in memory without writing it.
+    """
+    stream: IO[str] | None = None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stream = (out_dir / "output.log").open("w", encoding="ascii")
+    try:
+        sink = CandumpSink(config.bus.channel, stream)
+        comp = build_compensator(config, sink, loop_class=RecordingLoop if (record or out_dir) else None)
+        if isinstance(comp.loop, RecordingLoop):
+            comp.loop.attach_recorder()
+        stats = LogStats()
+        start = time.perf_counter()
+        jumps = replay_frames(comp.loop, read_frames(log, stats))
+        elapsed = time.perf_counter() - start
+    finally:
+        if stream is not None:
+            stream.close()
+    result = ReplayResult(str(log), comp, stats, elapsed, jumps)
+    if out_dir is not None and isinstance(comp.loop, RecordingLoop):
+        write_trajectory(out_dir / "trajectory.csv", comp.loop)
+    return result
+
+
+def write_trajectory(path: Path, loop: RecordingLoop) -> None:
+    """The recorded trajectory as CSV, one row per step, header `TRAJECTORY_COLUMNS`."""
+    columns = [loop.columns[name] for name in TRAJECTORY_COLUMNS]
+    with path.open("w", encoding="ascii") as f:
+        f.write(",".join(TRAJECTORY_COLUMNS) + "\n")
+        for row in zip(*columns, strict=True):
+            f.write(",".join(f"{v:.6f}" if i == 0 else f"{v:.9g}" for i, v in enumerate(row)) + "\n")

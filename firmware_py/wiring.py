@@ -1,0 +1,53 @@
+"""Assembling a running compensator from a `Config`: codec, estimator, loop (no I/O besides the DBC)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from .codec import FrameCodec
+from .config import Config
+from .errors import ConfigError
+from .estimator import Estimator
+from .laws import LAWS
+from .loop import CompensatorLoop, FrameSink
+
+
+@dataclass(slots=True)
+class Compensator:
+    """The parts of one compensator instance."""
+
+    config: Config
+    codec: FrameCodec
+    estimator: Estimator
+    loop: CompensatorLoop
+
+
+def with_estimator_overrides(config: Config, law: str | None = None, c0: float | None = None) -> Config:
+    """`config` with the law and/or the initial Ĉ replaced (command-line options); errors exit 2."""
+    changes: dict[str, object] = {}
+    if law is not None:
+        if law not in LAWS:
+            raise ConfigError("--law", "", repr(law), f"one of: {', '.join(sorted(LAWS))}")
+        changes["law"] = law
+    if c0 is not None:
+        changes["c0"] = c0
+    if not changes:
+        return config
+    try:
+        estimator = dataclasses.replace(config.estimator, **changes)
+    except ValueError as exc:
+        raise ConfigError(
+            "--c0" if c0 is not None else "--law", "", repr(c0 if c0 is not None else law), str(exc)
+        ) from None
+    return dataclasses.replace(config, estimator=estimator)
+
+
+def build_compensator(
+    config: Config, sink: FrameSink, loop_class: type[CompensatorLoop] | None = None
+) -> Compensator:
+    """Codec from the contract, estimator from the vehicle and estimator settings, loop around both."""
+    codec = FrameCodec.from_contract(config.contract, config.vehicle)
+    estimator = Estimator(config.vehicle, config.estimator, config.law_params[config.estimator.law])
+    loop = (loop_class or CompensatorLoop)(codec, estimator, config.loop.period_s, sink)
+    return Compensator(config, codec, estimator, loop)

@@ -1,0 +1,83 @@
+"""Persistence: atomic, versioned, checksummed; every kind of bad file falls back with a reason."""
+
+from __future__ import annotations
+
+import os
+import struct
+import zlib
+
+import pytest
+
+from firmware_py.persistence import MAGIC, decode_state, encode_state, load_state, save_state
+
+VALUES = [0.7712, 1.5e-5, -3.25, 42.0]
+
+
+def test_round_trip(tmp_path) -> None:
+    path = tmp_path / "sub" / "state.bin"
+    save_state(path, "filtered_rls", VALUES)
+    state, why = load_state(path, "filtered_rls", 0.5, 1.5)
+    assert why == "" and state is not None
+    assert state.law == "filtered_rls" and list(state.values) == VALUES
+    assert not [p for p in path.parent.iterdir() if p.name != "state.bin"]  # no temporary left behind
+
+
+def test_save_replaces_atomically(tmp_path, monkeypatch) -> None:
+    """A kill between writing the temporary file and the rename leaves the old file intact."""
+    path = tmp_path / "state.bin"
+    save_state(path, "paper", [0.9])
+
+    def killed(src, dst):  # the process dies right before the rename
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", killed)
+    with pytest.raises(KeyboardInterrupt):
+        save_state(path, "paper", [1.1])
+    monkeypatch.undo()
+    state, _ = load_state(path, "paper", 0.5, 1.5)
+    assert state is not None and state.values == (0.9,)
+
+
+def test_missing_file(tmp_path) -> None:
+    state, why = load_state(tmp_path / "none.bin", "paper", 0.5, 1.5)
+    assert state is None and "no saved state" in why
+
+
+@pytest.mark.parametrize("cut", [0, 1, 5, 12, 20, 30])
+def test_truncated_file_at_any_length(tmp_path, cut: int) -> None:
+    blob = encode_state("paper", VALUES)
+    path = tmp_path / "state.bin"
+    path.write_bytes(blob[:cut])
+    state, why = load_state(path, "paper", -100, 100)
+    assert state is None and ("truncated" in why or "checksum" in why)
+
+
+def test_every_single_bit_flip_is_detected() -> None:
+    blob = encode_state("paper", VALUES)
+    for i in range(len(blob) * 8):
+        damaged = bytearray(blob)
+        damaged[i // 8] ^= 1 << (i % 8)
+        with pytest.raises(ValueError):
+            decode_state(bytes(damaged))
+
+
+def test_wrong_version_magic_nan_law_and_range(tmp_path) -> None:
+    def with_crc(body: bytes) -> bytes:
+        return body + struct.pack("<I", zlib.crc32(body))
+
+    body = encode_state("paper", [0.9])[:-4]
+    with pytest.raises(ValueError, match="version"):
+        decode_state(with_crc(body[:4] + struct.pack("<H", 99) + body[6:]))
+    with pytest.raises(ValueError, match="not a torquecomp"):
+        decode_state(with_crc(b"XXXX" + body[4:]))
+    nan_body = body[:-8] + struct.pack("<d", float("nan"))
+    with pytest.raises(ValueError, match="non-finite"):
+        decode_state(with_crc(nan_body))
+    assert body.startswith(MAGIC)
+    path = tmp_path / "state.bin"
+    save_state(path, "paper", [0.9])
+    state, why = load_state(path, "filtered_rls", 0.5, 1.5)
+    assert state is None and "saved by law 'paper'" in why
+    save_state(path, "paper", [7.0])
+    state, why = load_state(path, "paper", 0.5, 1.5)
+    assert state is None and "outside" in why
