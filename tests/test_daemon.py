@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
 import signal
 import socket
@@ -61,7 +62,7 @@ def test_sends_output_frames_at_their_cycle_times(tmp_path, build_frame) -> None
     tqc1 = [m.timestamp for m in received if m.arbitration_id == 0x300]
     tqc2 = [m.timestamp for m in received if m.arbitration_id == 0x301]
     assert len(tqc1) >= 90, len(tqc1)
-    periods = sorted(b - a for a, b in zip(tqc1, tqc1[1:], strict=False))
+    periods = sorted(b - a for a, b in itertools.pairwise(tqc1))
     assert 0.009 <= periods[len(periods) // 2] <= 0.011
     assert 9 <= len(tqc2) <= 13
     # With no ECU frames at all the estimator never leaves INIT and holds C^ = c0.
