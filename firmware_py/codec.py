@@ -185,6 +185,7 @@ class RxMessage:
     __slots__ = (
         "accepted",
         "arbitration_id",
+        "check",
         "check_checksum",
         "check_counter",
         "checksum_field",
@@ -204,6 +205,7 @@ class RxMessage:
         "last_rx_s",
         "length",
         "name",
+        "needs_be",
         "profile",
         "rejected",
         "staged",
@@ -239,10 +241,13 @@ class RxMessage:
         self.counter_field = BitField.of(counter, self.length) if counter is not None else None
         self.counter_modulus = 1 << counter.length if counter is not None else 0
         self.keep = _keep_mask(self.length, self.checksum_field)
+        self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
         self.fields = tuple(fields)
         self.staged = [0.0] * len(fields)
         self.counter_limit = contract.counter_fail_limit
         self.has_net_parts = any(f.quantity in _NET_TORQUE_PARTS for f in fields)
+        integrity = [f for f in (self.checksum_field, self.counter_field) if f is not None]
+        self.needs_be = any(f.big_endian for f in fields) or any(f.big_endian for f in integrity)
         self.rejected = [0] * len(REJECTION_REASONS)
         self.accepted = 0
         self.timeouts = 0
@@ -549,12 +554,12 @@ class FrameCodec:
             rx.rejected[R_LENGTH] += 1
             return False
         le = int.from_bytes(data, "little")
-        be = int.from_bytes(data, "big")
+        be = int.from_bytes(data, "big") if rx.needs_be else 0
         if rx.check_checksum:
             cf = rx.checksum_field
             assert cf is not None
             got = ((be if cf.big_endian else le) >> cf.shift) & ((1 << cf.length) - 1)
-            if got != rx.profile.checksum(rx.arbitration_id, rx.is_extended, data, rx.keep):
+            if got != rx.check(data):
                 rx.rejected[R_CHECKSUM] += 1
                 return False
         if rx.check_counter:

@@ -37,6 +37,8 @@ def _crc8_table(poly: int) -> tuple[int, ...]:
 
 
 _J1850_TABLE = _crc8_table(0x1D)
+#: Two bytes at a time: _J1850_PAIRS[(a << 8) | b] = table[table[a] ^ b].
+_J1850_PAIRS = tuple(_J1850_TABLE[_J1850_TABLE[x >> 8] ^ (x & 0xFF)] for x in range(65536))
 
 
 class IntegrityProfile:
@@ -60,6 +62,20 @@ class IntegrityProfile:
         """The counter value that follows `counter` on a counter of `modulus` values."""
         return (counter + self.counter_step) % modulus
 
+    def checker(
+        self, arbitration_id: int, is_extended: bool, keep: bytes
+    ) -> Callable[[bytes | bytearray], int]:
+        """A function of the payload alone for one message, with whatever can be precomputed done.
+
+        The codec builds one per message at start-up; the default binds `checksum`.
+        """
+        checksum = self.checksum
+
+        def check(data: bytes | bytearray) -> int:
+            return checksum(arbitration_id, is_extended, data, keep)
+
+        return check
+
 
 class Crc8J1850Profile(IntegrityProfile):
     """The project's own profile, ``torquecomp-crc8`` (see the module docstring)."""
@@ -77,6 +93,32 @@ class Crc8J1850Profile(IntegrityProfile):
         for i in range(len(data)):
             crc = table[crc ^ (data[i] & keep[i])]
         return crc ^ 0xFF
+
+    def checker(
+        self, arbitration_id: int, is_extended: bool, keep: bytes
+    ) -> Callable[[bytes | bytearray], int]:
+        """The CRC after the identifier is a per-message constant; payload bytes go two at a time."""
+        table = _J1850_TABLE
+        pairs = _J1850_PAIRS
+        crc0 = 0xFF
+        ident = arbitration_id.to_bytes(4 if is_extended else 2, "big")
+        for b in ident:
+            crc0 = table[crc0 ^ b]
+        n = len(keep)
+        even = n - n % 2
+        k = keep
+
+        def check(data: bytes | bytearray) -> int:
+            if len(data) != n:
+                return -1
+            crc = crc0
+            for i in range(0, even, 2):
+                crc = pairs[((crc ^ (data[i] & k[i])) << 8) | (data[i + 1] & k[i + 1])]
+            if even != n:
+                crc = table[crc ^ (data[n - 1] & k[n - 1])]
+            return crc ^ 0xFF
+
+        return check
 
 
 class NibbleSumProfile(IntegrityProfile):
