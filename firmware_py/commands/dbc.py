@@ -95,14 +95,20 @@ def decode_log(config: Config, log: str) -> tuple[FrameCodec, LogStats, dict[str
             codec.check_timeouts(t_s)
             next_check = t_s + period
         if codec.decode(key, data, t_s):
-            for q, row in ranges.items():
-                v = float(getattr(m, q))
-                if v < row[0]:
-                    row[0] = v
-                if v > row[1]:
-                    row[1] = v
-                row[2] = v
+            # Only what this frame carried (and the net torque combined from its parts).
+            for field in codec.rx[key].fields:
+                _track(ranges[field.quantity], float(getattr(m, field.quantity)))
+            if codec.rx[key].has_net_parts:
+                _track(ranges["engine_torque_nominal_nm"], m.engine_torque_nominal_nm)
     return codec, stats, ranges
+
+
+def _track(row: list[float], value: float) -> None:
+    if value < row[0]:
+        row[0] = value
+    if value > row[1]:
+        row[1] = value
+    row[2] = value
 
 
 def _decode(args: argparse.Namespace) -> int:
