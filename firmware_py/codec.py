@@ -264,7 +264,10 @@ class TxMessage:
     __slots__ = (
         "arbitration_id",
         "buffer",
+        "check",
+        "checksum_byte",
         "checksum_field",
+        "compiled",
         "counter",
         "counter_field",
         "counter_modulus",
@@ -300,6 +303,15 @@ class TxMessage:
         self.counter_modulus = 1 << counter.length if counter is not None else 0
         self.counter = 0
         self.keep = _keep_mask(self.length, self.checksum_field)
+        self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
+        # (quantity, big endian, shift, mask, raw per SI unit, raw offset, raw min, raw max)
+        self.compiled = tuple(
+            (q, b.big_endian, b.shift, b.mask, g, o, lo, hi) for q, b, g, o, lo, hi in fields
+        )
+        cf = self.checksum_field
+        self.checksum_byte = -1
+        if cf is not None and cf.length == 8 and cf.shift % 8 == 0:
+            self.checksum_byte = (self.length - 1 - cf.shift // 8) if cf.big_endian else cf.shift // 8
 
 
 class OutputRecord:
@@ -656,18 +668,16 @@ class FrameCodec:
         out = self.outputs
         le = 0
         be = 0
-        for quantity, bits, per_si, raw_offset, lo, hi in tx.fields:
-            value = getattr(out, quantity)
-            raw_f = value * per_si + raw_offset
+        for quantity, big_endian, shift, mask, per_si, raw_offset, lo, hi in tx.compiled:
+            raw_f = getattr(out, quantity) * per_si + raw_offset
             if not raw_f >= lo:  # also catches NaN
                 raw_f = lo
             elif raw_f > hi:
                 raw_f = hi
-            raw = round(raw_f) & bits.mask
-            if bits.big_endian:
-                be |= raw << bits.shift
+            if big_endian:
+                be |= (round(raw_f) & mask) << shift
             else:
-                le |= raw << bits.shift
+                le |= (round(raw_f) & mask) << shift
         kf = tx.counter_field
         if kf is not None:
             if kf.big_endian:
@@ -677,12 +687,15 @@ class FrameCodec:
             tx.counter = tx.profile.next_counter(tx.counter, tx.counter_modulus)
         buf = tx.buffer
         n = tx.length
-        for i in range(n):
-            buf[i] = ((le >> (8 * i)) | (be >> (8 * (n - 1 - i)))) & 0xFF
-        cf = tx.checksum_field
-        if cf is not None:
-            crc = tx.profile.checksum(tx.arbitration_id, tx.is_extended, buf, tx.keep)
-            _insert(buf, cf, crc)
+        if be:
+            le |= int.from_bytes(be.to_bytes(n, "big"), "little")
+        buf[:] = le.to_bytes(n, "little")  # same length: the buffer is not reallocated
+        if tx.checksum_field is not None:
+            crc = tx.check(buf)
+            if tx.checksum_byte >= 0:
+                buf[tx.checksum_byte] = crc
+            else:
+                _insert(buf, tx.checksum_field, crc)
         return buf
 
     # -- reporting (not on the hot path) --------------------------------------------------------------

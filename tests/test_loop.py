@@ -1,0 +1,225 @@
+"""The fixed-step loop: absolute schedule, replay ordering and determinism, no steady-state allocation."""
+
+from __future__ import annotations
+
+import gc
+from array import array
+import subprocess
+import sys
+import tracemalloc
+
+import pytest
+
+from firmware_py.logs import LogStats, read_frames
+from firmware_py.loop import CompensatorLoop, NullSink, Schedule, replay_frames
+from firmware_py.replay import RecordingLoop, run_replay
+from firmware_py.wiring import build_compensator
+from tests.conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def paper_log(tmp_path_factory) -> str:
+    """60 s of the paper scenario, true C 0.77, as vcan-sim writes it."""
+    path = tmp_path_factory.mktemp("logs") / "paper.log"
+    subprocess.run([sys.executable, "-m", "vcan_sim.cli", "--scenario", "paper", "--c-true", "0.77",
+                    "--seed", "3", "--log", str(path)], check=True, capture_output=True, timeout=120)
+    return str(path)
+
+
+def test_schedule_keeps_the_grid_and_counts_overruns() -> None:
+    s = Schedule(100.0, 0.01)
+    assert s.next_s == pytest.approx(100.01)
+    s.advance(100.0105)  # on time
+    assert s.next_s == pytest.approx(100.02) and s.overruns == 0
+    s.advance(100.0451)  # the step due at 100.02 ended at 100.0451: 100.03 and 100.04 are missed
+    assert s.overruns == 2
+    assert s.next_s == pytest.approx(100.05)
+    s.advance(100.0501)
+    assert s.next_s == pytest.approx(100.06)  # no drift after an overrun
+    for _ in range(10_000):
+        s.advance(s.next_s + 0.001)
+    assert s.next_s == pytest.approx(100.06 + 100.0, abs=1e-9)
+
+
+class CountingEstimatorLoop(CompensatorLoop):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.times: list[float] = []
+        self.frames_before: list[int] = []
+
+    def step(self, t_s: float) -> None:
+        self.times.append(t_s)
+        self.frames_before.append(sum(rx.accepted for rx in self.codec.rx.values()))
+        super().step(t_s)
+
+
+def test_replay_steps_on_the_log_grid(shipped_config, build_frame) -> None:
+    comp = build_compensator(shipped_config, NullSink(), loop_class=CountingEstimatorLoop)
+    loop = comp.loop
+    assert isinstance(loop, CountingEstimatorLoop)
+    frames = []
+    for i in range(5):
+        key, data = build_frame("ENG_1", {"EngSpeed": 1000.0}, i)
+        frames.append((10.0 + 0.01 * i + 0.004, key, data))
+    jumps = replay_frames(loop, frames)
+    assert jumps == 0
+    assert loop.times == pytest.approx([10.014, 10.024, 10.034, 10.044, 10.054])
+    assert loop.frames_before == [1, 2, 3, 4, 5]  # each step saw exactly the frames before its time
+
+
+def test_replay_jumps_over_long_gaps(shipped_config, build_frame) -> None:
+    comp = build_compensator(shipped_config, NullSink(), loop_class=CountingEstimatorLoop)
+    key, data = build_frame("ENG_1", {"EngSpeed": 1000.0}, 0)
+    key2, data2 = build_frame("ENG_1", {"EngSpeed": 1000.0}, 1)
+    jumps = replay_frames(comp.loop, [(0.0, key, data), (3600.0, key2, data2)])
+    assert jumps == 1
+    assert len(comp.loop.times) == 3  # not 360,000
+    assert comp.codec.per_message()["ENG_1"]["timeouts"] == 1
+
+
+def test_replay_is_deterministic(shipped_config, paper_log) -> None:
+    a = run_replay(shipped_config, paper_log, record=True)
+    b = run_replay(shipped_config, paper_log, record=True)
+    assert isinstance(a.compensator.loop, RecordingLoop) and isinstance(b.compensator.loop, RecordingLoop)
+    assert a.compensator.loop.columns["c_hat"] == b.compensator.loop.columns["c_hat"]
+    assert a.compensator.estimator.c_hat == b.compensator.estimator.c_hat
+    assert a.summary()["steps"] == 6000
+
+
+def test_replay_cli_writes_out_dir(tmp_path, paper_log) -> None:
+    import json
+
+    out = tmp_path / "out"
+    result = subprocess.run([sys.executable, "-m", "firmware_py.cli", "replay", paper_log, "--out", str(out),
+                             "--json", "--c0", "1.0"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    for key in ("frames", "steps", "c_hat_final", "state_final", "adapting_steps", "rejected", "elapsed_s"):
+        assert key in summary
+    assert summary["frames"] == 36000 and summary["steps"] == 6000
+    rows = (out / "trajectory.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,c_hat,compensated_torque_nm") and len(rows) == 6001
+    frames = list(read_frames(out / "output.log", LogStats()))
+    assert len(frames) == 6000 + 600  # TQC_1 every 10 ms, TQC_2 every 100 ms
+    assert abs(float(rows[-1].split(",")[1]) - summary["c_hat_final"]) < 1e-6
+
+
+def test_replay_cli_rejects_bad_options(paper_log) -> None:
+    for args, text in ((["--law", "nope"], "--law"), (["--c0", "9"], "--c0")):
+        result = subprocess.run([sys.executable, "-m", "firmware_py.cli", "replay", paper_log, *args],
+                                capture_output=True, text=True, cwd=ROOT, timeout=120)
+        assert result.returncode == 2 and text in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1
+
+
+class AllocationProbe:
+    """Runs a callable under tracemalloc and gc.callbacks: memory growth and collections."""
+
+    def __init__(self) -> None:
+        self.collections: list[dict] = []
+
+    def _on_gc(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self.collections.append(info)
+
+    def measure(self, run, steady_periods: int) -> tuple[int, int, int, int]:
+        """Warm up two passes over the input (6,000 periods each), take the baseline over a third,
+        then run `steady_periods` more. Both readings fall on the same phase of the input, so a
+        counter that is a cached small int at one moment and an allocated int at another cannot
+        masquerade as growth, and the baseline peak covers every phase."""
+        assert steady_periods % 6000 == 0
+        # The probe must not count as growth: its callback is registered before tracing starts,
+        # and readings go into a preallocated array (an int above 256 held in a local would be a
+        # 32-byte object alive across the second reading).
+        readings = array("q", [0, 0, 0, 0])
+        gc.callbacks.append(self._on_gc)
+        tracemalloc.start()
+        try:
+            run(12_000)
+            self.collections.clear()  # warm-up collections are allowed; steady ones are not
+            tracemalloc.reset_peak()
+            run(6000)
+            readings[0], readings[1] = tracemalloc.get_traced_memory()
+            run(steady_periods)
+            readings[2], readings[3] = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+            gc.callbacks.remove(self._on_gc)
+        return readings[0], readings[1], readings[2], readings[3]
+
+
+def _periods(paper_log: str) -> list[list[tuple[float, int, bytes]]]:
+    frames = list(read_frames(paper_log, LogStats()))
+    periods = [frames[i : i + 6] for i in range(0, len(frames), 6)]
+    assert len(periods) == 6000 and 6000 % 16 == 0  # alive counters continue across the wrap-around
+    return periods
+
+
+def test_steady_state_step_allocates_nothing(shipped_config, paper_log) -> None:
+    """100,000 `CompensatorLoop.step` calls (estimator, timeouts, output encoding; decoding excluded).
+
+    The measurement record is driven period by period with the values the codec decoded from a
+    real log (assigning existing floats allocates nothing), and the messages are kept fresh by a
+    timeout that never expires, so the step exercises adaptation, not only holding.
+    """
+    import dataclasses
+
+    from firmware_py.measurement import QUANTITY_UNITS
+
+    contract = dataclasses.replace(shipped_config.contract, timeout_multiple=1e9)
+    config = dataclasses.replace(shipped_config, contract=contract)
+    comp = build_compensator(config, NullSink())
+    names = tuple(QUANTITY_UNITS)
+    m = comp.codec.measurement
+    snapshots = []
+    for period in _periods(paper_log):
+        for t_s, key, data in period:
+            comp.codec.decode(key, data, t_s)
+        snapshots.append(tuple(getattr(m, name) for name in names))
+    step = comp.loop.step
+    position = [0]
+
+    def run(count: int) -> None:
+        k = position[0]
+        for _ in range(count):
+            snapshot = snapshots[k % 6000]
+            for i in range(len(names)):
+                setattr(m, names[i], snapshot[i])
+            k += 1
+            step(1_700_000_000.0 + 0.01 * k)
+        position[0] = k
+
+    probe = AllocationProbe()
+    current0, peak0, current1, peak1 = probe.measure(run, 96_000)
+    assert position[0] - 12_000 >= 100_000
+    assert comp.estimator.adapting_steps > 3 * 3000  # adapted in every pass over the log
+    assert probe.collections == []
+    assert current1 <= current0, (current0, current1)
+    assert peak1 <= peak0, (peak0, peak1)
+
+
+def test_decoding_and_stepping_allocate_nothing(shipped_config, paper_log) -> None:
+    """18,000 periods of the whole loop: six frames decoded, one step, output frames encoded."""
+    periods = _periods(paper_log)
+    comp = build_compensator(shipped_config, NullSink())
+    decode = comp.codec.decode
+    step = comp.loop.step
+    position = [0]
+
+    def run(count: int) -> None:
+        k = position[0]
+        for _ in range(count):
+            offset = (k // 6000) * 60.0
+            for t_s, key, data in periods[k % 6000]:
+                decode(key, data, t_s + offset)
+            k += 1
+            step(periods[0][0][0] + offset + 0.01 * (k % 6000 or 6000))
+        position[0] = k
+
+    probe = AllocationProbe()
+    current0, peak0, current1, peak1 = probe.measure(run, 12_000)
+    assert comp.estimator.adapting_steps > 0
+    assert comp.codec.rejected_total() == 0
+    assert probe.collections == []
+    assert current1 <= current0, (current0, current1)
+    assert peak1 <= peak0, (peak0, peak1)
