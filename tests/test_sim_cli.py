@@ -1,0 +1,201 @@
+"""`vcan-sim` command line: bad input, offline run with its speed figure, live runner on a virtual bus."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from vcan_sim.candump import parse_line
+from vcan_sim.cli import main
+from vcan_sim.frames import build_packers, load_database
+from vcan_sim.ideal import TRUTH_COLUMNS
+from vcan_sim.live import LiveRunner
+from vcan_sim.scenarios import ScenarioConfig, build_simulation
+from vcan_sim.stream import BusConfig
+
+DB = load_database()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--scenario", "nope", "--log", "x.log"],
+        ["--duration", "-5", "--log", "x.log"],
+        ["--duration", "0", "--log", "x.log"],
+        ["--duration", "nan", "--log", "x.log"],
+        ["--duration", "abc", "--log", "x.log"],
+        ["--fault", "drop:ENG_1", "--log", "x.log"],
+        ["--fault", "drop:XYZ:0.1", "--log", "x.log"],
+        ["--fault", "checksum:ABS_1:12-10", "--log", "x.log"],
+        ["--c-true", "abc", "--log", "x.log"],
+        ["--c-true", "1:2:3", "--log", "x.log"],
+        ["--c-true", "-1", "--log", "x.log"],
+        ["--seed", "-1", "--log", "x.log"],
+        ["--seed", "1.5", "--log", "x.log"],
+        ["--noise", "-1", "--log", "x.log"],
+        ["--grade-percent", "abc", "--log", "x.log"],
+        ["--grade-percent", "5:1,2:3", "--log", "x.log"],
+        ["--payload-kg", "-10", "--log", "x.log"],
+        ["--gearbox-efficiency", "1.2", "--log", "x.log"],
+        ["--interface", "pcan"],
+        ["--bogus"],
+        [],
+        ["--log", "/nonexistent-dir/x.log"],
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(
+    args: list[str], capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("vcan-sim: error: "), err
+    assert not (tmp_path / "x.log").exists()
+
+
+def test_console_script_bad_input_no_traceback() -> None:
+    exe = Path(sys.executable).with_name("vcan-sim")
+    proc = subprocess.run(
+        [str(exe), "--scenario", "nope", "--log", os.devnull], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("vcan-sim: error: unknown scenario 'nope'")
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+
+
+def test_offline_run_writes_log_and_truth_and_prints_speed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log, truth = tmp_path / "run.log", tmp_path / "truth.csv"
+    assert main(["--duration", "3", "--seed", "2", "--log", str(log), "--truth", str(truth)]) == 0
+    err = capsys.readouterr().err
+    assert "x real time" in err and "1800 frames" in err
+    lines = log.read_text().splitlines()
+    assert len(lines) == 1800
+    rows = truth.read_text().splitlines()
+    assert rows[0].split(",") == list(TRUTH_COLUMNS)
+    assert len(rows) == 1 + 300
+    assert [float(r.split(",")[0]) for r in rows[1:4]] == [0.0, 0.01, 0.02]
+
+
+def test_channel_and_epoch_options(tmp_path: Path) -> None:
+    log = tmp_path / "run.log"
+    assert main(["--duration", "1", "--log", str(log), "--channel", "can7", "--epoch", "1436509052"]) == 0
+    t_us, channel, _, _ = parse_line(log.read_text().splitlines()[0])
+    assert channel == "can7" and 1436509052_000_000 <= t_us < 1436509053_000_000
+
+
+def test_paper_offline_speed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The 60 s paper scenario offline: the figure is printed (the wall clock is not asserted)."""
+    assert main(["--scenario", "paper", "--log", str(tmp_path / "paper.log")]) == 0
+    err = capsys.readouterr().err
+    with capsys.disabled():
+        sys.stderr.write("\n" + err)
+    factor = float(err.split("(")[1].split("x real time")[0])
+    assert factor > 0.0
+
+
+def _compensator(bus: can.BusABC, stop: threading.Event, seen: list[int]) -> None:
+    """A stand-in for the daemon: answers each ENG_1 with a TQC_1."""
+    tqc = DB.get_message_by_name("TQC_1")
+    while not stop.is_set():
+        msg = bus.recv(timeout=0.01)
+        if msg is None:
+            continue
+        seen.append(msg.arbitration_id)
+        if msg.arbitration_id == 0x100:
+            data = tqc.encode(
+                {
+                    "CHat": 1.0,
+                    "EngTrqNetComp": 0.0,
+                    "EstState": 1,
+                    "EstReason": 4,
+                    "Excitation": 0,
+                    "AliveCounter": 0,
+                    "Checksum": 0,
+                }
+            )
+            bus.send(can.Message(arbitration_id=tqc.frame_id, data=data, is_extended_id=False))
+
+
+def test_live_runner_plays_in_real_time_and_logs_all_traffic() -> None:
+    channel = "vcan-sim-test-live"
+    sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    peer = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    stop = threading.Event()
+    seen: list[int] = []
+    peer_thread = threading.Thread(target=_compensator, args=(peer, stop, seen))
+    peer_thread.start()
+    log = io.StringIO()
+    try:
+        sim = build_simulation(ScenarioConfig("paper", duration_s=1.0))
+        runner = LiveRunner(sim_bus, sim, build_packers(DB), BusConfig(seed=3), 1.0, threading.Event(), log)
+        t0 = time.monotonic()
+        stats = runner.run()
+        wall = time.monotonic() - t0
+    finally:
+        stop.set()
+        peer_thread.join(5.0)
+        sim_bus.shutdown()
+        peer.shutdown()
+    assert 0.95 <= wall <= 1.6
+    assert stats.sent == 600 and stats.send_errors == 0 and not stats.stopped
+    assert seen.count(0x100) == 100
+    assert stats.received.get(0x300, 0) >= 90
+    ids = [parse_line(line)[2] for line in log.getvalue().splitlines()]
+    assert ids.count(0x300) == stats.received[0x300]
+    assert len(ids) == 600 + stats.received[0x300]
+    times = [parse_line(line)[0] for line in log.getvalue().splitlines()]
+    assert times == sorted(times)
+    assert stats.max_lag_s < 0.2
+
+
+def test_live_runner_stops_on_the_event() -> None:
+    bus = can.Bus(interface="virtual", channel="vcan-sim-test-stop", receive_own_messages=False)
+    stop = threading.Event()
+    try:
+        sim = build_simulation(ScenarioConfig("paper"))
+        runner = LiveRunner(bus, sim, build_packers(DB), BusConfig(), 60.0, stop)
+        thread = threading.Thread(target=runner.run)
+        t0 = time.monotonic()
+        thread.start()
+        time.sleep(0.3)
+        stop.set()
+        thread.join(2.0)
+        assert not thread.is_alive()
+        assert time.monotonic() - t0 < 1.0
+    finally:
+        bus.shutdown()
+    assert runner.stats.stopped and 100 <= runner.stats.sent <= 300
+
+
+def test_live_command_line_stops_cleanly_on_sigterm(tmp_path: Path) -> None:
+    log = tmp_path / "live.log"
+    exe = Path(sys.executable).with_name("vcan-sim")
+    proc = subprocess.Popen(
+        [str(exe), "--interface", "virtual", "--channel", "vcan-sim-test-cli", "--log", str(log)],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and not (log.exists() and log.stat().st_size > 0):
+        time.sleep(0.05)  # the log fills once the runner plays (signal handlers are in place by then)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "(stopped)" in err and "Traceback" not in err
+    lines = log.read_text().splitlines()
+    assert len(lines) > 50
+    parse_line(lines[-1])  # the log is complete up to its last line

@@ -1,0 +1,228 @@
+"""Fault injection: the grammar, and every fault visible in the log where and as specified."""
+
+from __future__ import annotations
+
+import functools
+import io
+import itertools
+import math
+from collections import defaultdict
+
+import pytest
+
+from firmware_py.integrity import get_profile
+from vcan_sim.candump import DEFAULT_EPOCH_S, parse_line
+from vcan_sim.faults import BITS_PER_FRAME, Fault, FaultSpecError, parse_fault, parse_faults
+from vcan_sim.frames import ECU_SIGNALS, build_packers, load_database
+from vcan_sim.offline import run_offline
+from vcan_sim.scenarios import ScenarioConfig, build_simulation
+from vcan_sim.stream import BusConfig, FrameStream
+
+DB = load_database()
+PACKERS = build_packers(DB)
+PROFILE = get_profile("torquecomp-crc8")
+KEEP = b"\xff" * 7 + b"\x00"
+MESSAGES = tuple(ECU_SIGNALS)
+EPOCH_US = DEFAULT_EPOCH_S * 1_000_000
+SEED = 4
+SPECS = [
+    "drop:ENG_1:0.2",
+    "delay:MOT_1:0.025@5-8",
+    "checksum:ABS_1:3-4",
+    "counter-stuck:TCU_1:6-7",
+    "counter-skip:HCU_1:8-9",
+    "length:ENG_2:4-5",
+    "silent:ENG_2:10-11",
+]
+
+
+def test_grammar_parses() -> None:
+    inf = math.inf
+    assert parse_fault("drop:ENG_1:0.05", MESSAGES) == Fault(
+        "drop", "ENG_1", 0.05, 0.0, inf, "drop:ENG_1:0.05"
+    )
+    f = parse_fault("delay:MOT_1:0.02@3-4", MESSAGES)
+    assert (f.kind, f.message, f.value, f.start_s, f.end_s) == ("delay", "MOT_1", 0.02, 3.0, 4.0)
+    assert parse_fault("checksum:ABS_1:10-12", MESSAGES).start_s == 10.0
+    assert parse_fault("length:ENG_1:1-2", MESSAGES).value == 7.0
+    assert parse_fault("length:ENG_1:1-2:3", MESSAGES).value == 3.0
+    assert parse_fault("silent:ENG_1:30-32", MESSAGES).end_s == 32.0
+    f = parse_fault("flood:0.8", MESSAGES)
+    assert (f.kind, f.message, f.value, f.end_s) == ("flood", "", 0.8, inf)
+    assert parse_fault("flood:0.5@1-2", MESSAGES).start_s == 1.0
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        "",
+        "boom:ENG_1:1-2",
+        "drop",
+        "drop:ENG_1",
+        "drop:NOPE:0.1",
+        "drop:ENG_1:x",
+        "drop:ENG_1:1.5",
+        "drop:ENG_1:0.1@5",
+        "delay:MOT_1:0",
+        "delay:MOT_1:2",
+        "checksum:ABS_1:12-10",
+        "checksum:ABS_1:-1-2",
+        "checksum:ABS_1:10",
+        "checksum:ABS_1:1-2:3",
+        "length:ENG_1:1-2:9",
+        "length:ENG_1:1-2:2.5",
+        "flood:0",
+        "flood:1.5",
+        "flood:nan",
+        "silent:ENG_1:1-inf",
+    ],
+)
+def test_grammar_rejects_with_one_line(spec: str) -> None:
+    with pytest.raises(FaultSpecError) as info:
+        parse_faults([spec], MESSAGES)
+    text = str(info.value)
+    assert "\n" not in text and text.startswith("--fault ")
+
+
+@pytest.fixture(scope="module")
+def faulty() -> dict[str, list[tuple[int, bytes]]]:
+    """ECU frames by message name (time µs, payload) of a 15 s run with all the SPECS at once."""
+    out = io.StringIO()
+    bus = BusConfig(seed=SEED, faults=parse_faults(SPECS, MESSAGES))
+    run_offline(build_simulation(ScenarioConfig("paper", duration_s=15.0)), PACKERS, bus, 15.0, out, None)
+    frames: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
+    for line in out.getvalue().splitlines():
+        t, _, cid, data = parse_line(line)
+        frames[DB.get_message_by_frame_id(cid).name].append((t - EPOCH_US, data))
+    return frames
+
+
+@functools.cache
+def _phase_us(name: str) -> float:
+    """Nominal bus time of the message's frames modulo its period (the same seed gives the same phases)."""
+    stream = FrameStream(
+        build_simulation(ScenarioConfig("paper", duration_s=1.0)), PACKERS, BusConfig(seed=SEED)
+    )
+    return stream.slots[name].phase_steps * 1000.0 + stream.slots[name].latency_s * 1e6
+
+
+def _sample_index(name: str, t_us: int) -> int:
+    """Index k of the frame sampled at k × 10 ms + phase, from its (undelayed) bus time."""
+    return round((t_us - _phase_us(name)) / 10_000)
+
+
+def _counter(name: str, data: bytes) -> int:
+    return int(DB.get_message_by_name(name).decode(data, decode_choices=False)["AliveCounter"])
+
+
+def test_untouched_messages_are_intact(faulty: dict[str, list[tuple[int, bytes]]]) -> None:
+    # outside their windows the faulted messages are normal too
+    for name, frames in faulty.items():
+        for t, data in frames:
+            if (name == "ABS_1" and 3_000_000 <= t < 4_002_000) or (
+                name == "ENG_2" and 4_000_000 <= t < 5_002_000
+            ):
+                continue
+            assert len(data) == 8
+            assert PROFILE.checksum(DB.get_message_by_name(name).frame_id, False, data, KEEP) == data[7]
+
+
+def test_drop_loses_that_share_of_frames_with_counter_gaps(
+    faulty: dict[str, list[tuple[int, bytes]]],
+) -> None:
+    frames = faulty["ENG_1"]
+    kept = len(frames)
+    expected = 1500
+    lost = expected - kept
+    # binomial(1500, 0.2): mean 300, σ 15.5
+    assert 300 - 4 * 15.5 < lost < 300 + 4 * 15.5
+    gaps = 0
+    for (t0, d0), (t1, d1) in itertools.pairwise(frames):
+        skipped = _sample_index("ENG_1", t1) - _sample_index("ENG_1", t0) - 1
+        assert (_counter("ENG_1", d1) - _counter("ENG_1", d0)) % 16 == (skipped + 1) % 16
+        gaps += skipped
+    assert (
+        gaps + (_sample_index("ENG_1", frames[0][0])) + (1499 - _sample_index("ENG_1", frames[-1][0])) == lost
+    )
+
+
+def test_delay_shifts_the_frames_sampled_in_its_window(faulty: dict[str, list[tuple[int, bytes]]]) -> None:
+    phase = _phase_us("MOT_1")
+    delayed = []
+    for t, data in faulty["MOT_1"]:
+        offset = (t - phase) % 10_000
+        offset = offset - 10_000 if offset > 5_000 else offset
+        if abs(offset) > 1_000:
+            assert abs(abs(offset) - 5_000) <= 301  # 25 ms late is half a period off the phase
+            delayed.append((t, data))
+        else:
+            assert abs(offset) <= 301
+    assert len(delayed) == 300
+    # sampled in [5, 8) s, on the bus 25 ms later, with their counters (content unchanged)
+    assert delayed[0][0] - 1_000 >= 5_025_000 and delayed[-1][0] < 8_026_000
+    assert len(faulty["MOT_1"]) == 1500
+
+
+def test_checksum_is_wrong_exactly_in_its_window(faulty: dict[str, list[tuple[int, bytes]]]) -> None:
+    bad = [
+        t
+        for t, data in faulty["ABS_1"]
+        if PROFILE.checksum(DB.get_message_by_name("ABS_1").frame_id, False, data, KEEP) != data[7]
+    ]
+    assert len(bad) == 100
+    assert bad[0] >= 3_000_000 and bad[-1] < 4_002_000
+    assert all(_sample_index("ABS_1", t) in range(300, 400) for t in bad)
+
+
+def test_counter_stuck_and_skip(faulty: dict[str, list[tuple[int, bytes]]]) -> None:
+    tcu = [(_sample_index("TCU_1", t), _counter("TCU_1", d)) for t, d in faulty["TCU_1"]]
+    stuck_value = tcu[599][1]
+    for k, c in tcu:
+        if 600 <= k < 700:
+            assert c == stuck_value
+        elif k >= 700:
+            assert c == (stuck_value + k - 699) % 16
+        else:
+            assert c == k % 16
+    hcu = [(_sample_index("HCU_1", t), _counter("HCU_1", d)) for t, d in faulty["HCU_1"]]
+    for (k0, c0), (k1, c1) in itertools.pairwise(hcu):
+        assert k1 == k0 + 1
+        assert (c1 - c0) % 16 == (2 if 800 <= k1 < 900 else 1)
+
+
+def test_length_and_silent(faulty: dict[str, list[tuple[int, bytes]]]) -> None:
+    frames = faulty["ENG_2"]
+    short = [(t, d) for t, d in frames if len(d) != 8]
+    assert len(short) == 100 and all(len(d) == 7 for _, d in short)
+    assert all(_sample_index("ENG_2", t) in range(400, 500) for t, _ in short)
+    ks = [_sample_index("ENG_2", t) for t, _ in frames]
+    assert len(frames) == 1400
+    assert not any(1000 <= k < 1100 for k in ks)
+    gap = next((t1 - t0) for (t0, _), (t1, _) in itertools.pairwise(frames) if t1 - t0 > 20_000)
+    assert gap == pytest.approx(1_010_000, abs=700)
+    # the counter resumes where it stopped: silent means not sent, not lost
+    i = ks.index(1100)
+    assert (_counter("ENG_2", frames[i][1]) - _counter("ENG_2", frames[i - 1][1])) % 16 == 1
+
+
+def test_flood_fills_the_bus_to_the_given_load() -> None:
+    out = io.StringIO()
+    bus = BusConfig(seed=1, faults=parse_faults(["flood:0.6@1-2"], MESSAGES))
+    run_offline(build_simulation(ScenarioConfig("paper", duration_s=3.0)), PACKERS, bus, 3.0, out, None)
+    ecu_ids = {p.frame_id for p in PACKERS.values()}
+    dbc_ids = {m.frame_id for m in DB.messages}
+    per_second: dict[int, int] = defaultdict(int)
+    ecu_count = 0
+    for line in out.getvalue().splitlines():
+        t, _, cid, data = parse_line(line)
+        second = (t - EPOCH_US) // 1_000_000
+        per_second[second] += 1
+        if cid in ecu_ids:
+            ecu_count += 1
+        else:
+            assert cid not in dbc_ids and 0 <= cid < 0x800 and len(data) == 8
+            assert 1_000_000 <= t - EPOCH_US < 2_000_000
+    assert ecu_count == 1800  # the ECU frames are all still there
+    load = per_second[1] * BITS_PER_FRAME / 1e6
+    assert load == pytest.approx(0.6, abs=0.005)
+    assert per_second[0] == per_second[2] == 600

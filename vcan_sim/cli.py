@@ -1,0 +1,218 @@
+"""`vcan-sim`: the driveline simulator playing the ECUs, offline into a log or live on a bus.
+
+Exit status: 0 done, 2 bad input (one line on stderr, no traceback), 1 a runtime failure (the bus
+cannot be opened, a file cannot be written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from contextlib import ExitStack
+from types import FrameType
+from typing import NoReturn, TextIO
+
+from vcan_sim.candump import DEFAULT_EPOCH_S
+from vcan_sim.faults import FaultSpecError, parse_faults
+from vcan_sim.frames import ECU_SIGNALS, FramePacker, build_packers, load_database
+from vcan_sim.offline import run_offline
+from vcan_sim.profiles import parse_c_true, parse_grade
+from vcan_sim.scenarios import SCENARIOS, ScenarioConfig, build_simulation, default_duration_s
+from vcan_sim.simulation import Simulation
+from vcan_sim.stream import BusConfig
+
+PROG = "vcan-sim"
+
+_EPILOG = """\
+C drift: --c-true 1.0:0.85 goes linearly from 1.00 at t = 0 to 0.85 at the end of the run.
+Grade:   --grade-percent 3 (constant) or 0:0,20:4,40:0 (time s:percent, linear between points).
+
+Fault specs (repeatable; times in s from the start, windows [T0, T1)):
+  drop:MSG:P[@T0-T1]        lose frames with probability P (counter still advances)
+  delay:MSG:S[@T0-T1]       frames reach the bus S seconds late
+  checksum:MSG:T0-T1        wrong checksum (XOR 0xFF)
+  counter-stuck:MSG:T0-T1   alive counter does not advance
+  counter-skip:MSG:T0-T1    alive counter advances by 2
+  length:MSG:T0-T1[:DLC]    frames sent with DLC bytes (default 7)
+  silent:MSG:T0-T1          MSG not sent
+  flood:LOAD[@T0-T1]        unrelated IDs up to a total bus load LOAD (fraction of 1 Mbit/s)
+MSG: ENG_1 ENG_2 MOT_1 TCU_1 ABS_1 HCU_1.
+
+Offline (no --interface): writes --log (candump -L) and/or --truth (CSV) as fast as it can and
+prints the speed to stderr. Live (--interface): plays the frames in real time, logs all traffic.
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line and exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        _fail(message)
+
+
+def _fail(message: str, status: int = 2) -> NoReturn:
+    sys.stderr.write(f"{PROG}: error: {message}\n")
+    raise SystemExit(status)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command-line parser."""
+    p = _Parser(
+        prog=PROG,
+        description="P2-hybrid driveline plant playing the ECUs of the torquecomp bus contract.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--scenario", default="paper", metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
+    p.add_argument("--c-true", default="1.0", metavar="X[:Y]", help="true torque constant C, or a drift X:Y")
+    p.add_argument("--seed", type=int, default=0, help="seed of phases, jitter, noise, drops (default 0)")
+    p.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="run length, s (default: scenario's)"
+    )
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC", help="inject a fault (see below)")
+    p.add_argument(
+        "--noise", type=float, default=1.0, metavar="K", help="sensor noise, K x half an LSB (0: none)"
+    )
+    p.add_argument("--jitter-ms", type=float, default=0.3, metavar="MS", help="timestamp jitter bound, ms")
+    p.add_argument("--grade-percent", default="0", metavar="G|T:G,...", help="road grade, percent")
+    p.add_argument("--payload-kg", type=float, default=0.0, metavar="KG", help="payload added to 1900 kg")
+    p.add_argument(
+        "--gearbox-efficiency", type=float, default=None, metavar="ETA", help="mesh efficiency in every gear"
+    )
+    p.add_argument("--log", default=None, metavar="FILE", help="candump -L log to write")
+    p.add_argument("--truth", default=None, metavar="FILE.csv", help="true plant states at the frame rate")
+    p.add_argument(
+        "--interface", choices=("virtual", "socketcan"), default=None, help="play live on this bus"
+    )
+    p.add_argument("--channel", default="vcan0", metavar="NAME", help="bus channel and log channel name")
+    p.add_argument("--epoch", type=int, default=DEFAULT_EPOCH_S, metavar="S", help="log time of t = 0, s")
+    return p
+
+
+def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, BusConfig, float]:
+    if args.scenario not in SCENARIOS:
+        _fail(f"unknown scenario {args.scenario!r} (choose from {', '.join(SCENARIOS)})")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
+        _fail(f"--duration must be a positive number of seconds, not {args.duration}")
+    duration = args.duration if args.duration is not None else default_duration_s(args.scenario)
+    if args.seed < 0:
+        _fail("--seed must not be negative")
+    if not (math.isfinite(args.noise) and args.noise >= 0.0):
+        _fail("--noise must be a non-negative number")
+    if not (math.isfinite(args.jitter_ms) and 0.0 <= args.jitter_ms <= 5.0):
+        _fail("--jitter-ms must lie in [0, 5]")
+    if not (math.isfinite(args.payload_kg) and 0.0 <= args.payload_kg <= 1000.0):
+        _fail("--payload-kg must lie in [0, 1000]")
+    eta = args.gearbox_efficiency
+    if eta is not None and not (math.isfinite(eta) and 0.5 <= eta <= 1.0):
+        _fail("--gearbox-efficiency must lie in [0.5, 1]")
+    if args.epoch < 0:
+        _fail("--epoch must not be negative")
+    if not args.channel or any(c.isspace() for c in args.channel):
+        _fail("--channel must be a non-empty name without spaces")
+    try:
+        c_profile = parse_c_true(args.c_true, duration)
+        grade = parse_grade(args.grade_percent)
+        faults = parse_faults(args.fault, tuple(ECU_SIGNALS))
+    except (ValueError, FaultSpecError) as exc:
+        _fail(str(exc))
+    if args.interface is None and args.log is None and args.truth is None:
+        _fail("nothing to do: give --log and/or --truth (offline) or --interface (live)")
+    scenario = ScenarioConfig(args.scenario, duration, c_profile, grade, args.payload_kg, eta)
+    bus = BusConfig(args.seed, args.noise, args.jitter_ms / 1000.0, faults)
+    return scenario, bus, duration
+
+
+def _open(stack: ExitStack, path: str | None) -> TextIO | None:
+    if path is None:
+        return None
+    try:
+        return stack.enter_context(open(path, "w", encoding="ascii", newline="\n"))
+    except OSError as exc:
+        _fail(f"cannot write {path}: {exc.strerror or exc}")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    scenario, bus_config, duration = _config(args)
+    db = load_database()
+    packers = build_packers(db)
+    sim = build_simulation(scenario)
+    with ExitStack() as stack:
+        log = _open(stack, args.log)
+        truth = _open(stack, args.truth)
+        try:
+            if args.interface is None:
+                return _offline(args, sim, packers, bus_config, duration, log, truth)
+            return _live(args, sim, packers, bus_config, duration, log, truth)
+        except OSError as exc:
+            _fail(f"write failed: {exc.strerror or exc}", 1)
+
+
+def _offline(
+    args: argparse.Namespace,
+    sim: Simulation,
+    packers: dict[str, FramePacker],
+    bus_config: BusConfig,
+    duration: float,
+    log: TextIO | None,
+    truth: TextIO | None,
+) -> int:
+    stats = run_offline(sim, packers, bus_config, duration, log, truth, args.channel, args.epoch)
+    sys.stderr.write(
+        f"{PROG}: {args.scenario}: {stats.simulated_s:.1f} s simulated in {stats.wall_s:.3f} s wall "
+        f"({stats.speed_factor:.0f}x real time), {stats.frames} frames\n"
+    )
+    return 0
+
+
+def _live(
+    args: argparse.Namespace,
+    sim: Simulation,
+    packers: dict[str, FramePacker],
+    bus_config: BusConfig,
+    duration: float,
+    log: TextIO | None,
+    truth: TextIO | None,
+) -> int:
+    import can  # only live runs need python-can
+
+    from vcan_sim.live import LiveRunner
+
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            bus = can.Bus(interface=args.interface, channel=args.channel, receive_own_messages=False)
+        except (can.CanError, OSError, ValueError) as exc:
+            _fail(f"cannot open {args.interface} bus {args.channel!r}: {exc}", 1)
+        try:
+            runner = LiveRunner(
+                bus, sim, packers, bus_config, duration, stop, log, truth, args.channel, args.epoch
+            )
+            stats = runner.run()
+        finally:
+            bus.shutdown()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    received = sum(stats.received.values())
+    stopped = " (stopped)" if stats.stopped else ""
+    sys.stderr.write(
+        f"{PROG}: {args.scenario}: live {stats.simulated_s:.1f} s, {stats.sent} frames sent, "
+        f"{received} received, max lag {stats.max_lag_s * 1000:.2f} ms{stopped}\n"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

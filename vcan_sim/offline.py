@@ -1,0 +1,72 @@
+"""Offline run: simulate as fast as possible, write a candump -L log and the truth CSV."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import TextIO
+
+from vcan_sim.candump import DEFAULT_EPOCH_S, line_formatter
+from vcan_sim.frames import FramePacker
+from vcan_sim.ideal import TRUTH_COLUMNS, truth_row
+from vcan_sim.simulation import Simulation
+from vcan_sim.stream import BusConfig, FrameStream
+
+
+@dataclass(frozen=True, slots=True)
+class RunStats:
+    """What a run did: simulated time (s), wall time (s), frames written."""
+
+    simulated_s: float
+    wall_s: float
+    frames: int
+
+    @property
+    def speed_factor(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.simulated_s / self.wall_s if self.wall_s > 0.0 else float("inf")
+
+
+def run_offline(
+    sim: Simulation,
+    packers: dict[str, FramePacker],
+    bus: BusConfig,
+    duration_s: float,
+    log: TextIO | None,
+    truth: TextIO | None,
+    channel: str = "vcan0",
+    epoch_s: int = DEFAULT_EPOCH_S,
+) -> RunStats:
+    """Simulate `duration_s` (s), writing log lines to `log` and truth rows to `truth` (each optional)."""
+    t0 = time.perf_counter()
+    stream = FrameStream(sim, packers, bus)
+    epoch_us = epoch_s * 1_000_000
+    on_tick = None
+    if truth is not None:
+        truth.write(",".join(TRUTH_COLUMNS) + "\n")
+        rows: list[str] = []
+
+        def on_tick(s: Simulation) -> None:
+            rows.append(truth_row(s))
+            if len(rows) >= 1000:
+                truth.write("".join(rows))
+                rows.clear()
+
+    lines: list[str] = []
+    append = lines.append
+    fmt = line_formatter(epoch_us, channel)
+    count = 0
+    for t_us, can_id, data in stream.frames(duration_s, on_tick):
+        count += 1
+        if log is not None:
+            append(fmt(t_us, can_id, data))
+            if len(lines) >= 8192:
+                log.write("".join(lines))
+                lines.clear()
+    if log is not None:
+        log.write("".join(lines))
+        log.flush()
+    if truth is not None:
+        truth.write("".join(rows))
+        truth.flush()
+    return RunStats(duration_s, time.perf_counter() - t0, count)

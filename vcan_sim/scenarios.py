@@ -1,0 +1,112 @@
+"""Scenarios: the paper's case, its two negative variants, and the standard drive cycles.
+
+==============  =====  ======================================================================
+name            s      what happens
+==============  =====  ======================================================================
+``paper``       60     3rd gear, gearbox clutch locked, 50 km/h held by the motor; the engine
+                       starts, is synchronised by the slipping clutch and locked three times
+                       (from 2, 21 and 40 s), about 12 s locked each, its torque varied
+``ev-only``     60     as ``paper`` with the engine never started (clutch never locks)
+``slip-only``   60     as ``paper`` with the engine running 300 rpm above the motor and the
+                       clutch slipping under a varied capacity; it never locks
+``wltc``        1800   WLTC class 3b from standstill, EV/engine strategy, shifts
+``udds``        1369   US EPA UDDS
+``us06``        600    US EPA US06
+``hwfet``       765    US EPA HWFET
+==============  =====  ======================================================================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from vcan_sim import ecus
+from vcan_sim.cycles import CYCLE_FILES, load_cycle
+from vcan_sim.params import PlantParams, default_params
+from vcan_sim.plant import Plant
+from vcan_sim.profiles import CProfile, GradeProfile
+from vcan_sim.simulation import Simulation
+from vcan_sim.supervisor import CycleSupervisor, HybridSupervisor, PaperSupervisor
+
+PAPER_SPEED_M_S = 50.0 / 3.6
+PAPER_GEAR = 3
+PAPER_DURATION_S = 60.0
+
+_PAPER_LIKE = {"paper": (True, False), "ev-only": (False, False), "slip-only": (True, True)}
+
+#: Every scenario name, in the order `--help` lists them.
+SCENARIOS: tuple[str, ...] = (*_PAPER_LIKE, *CYCLE_FILES)
+
+
+def default_duration_s(name: str) -> float:
+    """The natural length of scenario `name`, s; KeyError for an unknown name."""
+    if name in _PAPER_LIKE:
+        return PAPER_DURATION_S
+    return load_cycle(name).duration_s
+
+
+@dataclass(frozen=True, slots=True)
+class ScenarioConfig:
+    """What a run is: the scenario and what the command line may change about it.
+
+    Attributes:
+        name: one of SCENARIOS.
+        duration_s: run length, s (None: the scenario's own).
+        c_true: the true torque constant, constant or drifting (None: 1.0). Its `duration_s` is the
+            time its drift ends.
+        grade: road grade profile.
+        payload_kg: mass added to the vehicle, kg.
+        gearbox_efficiency: mesh efficiency used in every gear instead of the table (None: the table).
+    """
+
+    name: str = "paper"
+    duration_s: float | None = None
+    c_true: CProfile | None = None
+    grade: GradeProfile = field(default_factory=GradeProfile)
+    payload_kg: float = 0.0
+    gearbox_efficiency: float | None = None
+
+    def run_duration_s(self) -> float:
+        """The run length, s."""
+        return self.duration_s if self.duration_s is not None else default_duration_s(self.name)
+
+
+def build_simulation(
+    config: ScenarioConfig, params: PlantParams | None = None, dt_s: float = 0.001
+) -> Simulation:
+    """A ready-to-run Simulation of `config`; ValueError for an unknown scenario or bad values."""
+    if config.name not in SCENARIOS:
+        raise ValueError(f"unknown scenario {config.name!r} (choose from {', '.join(SCENARIOS)})")
+    p = params if params is not None else default_params()
+    if config.gearbox_efficiency is not None:
+        p = replace(p, gear_efficiencies=(config.gearbox_efficiency,) * len(p.gear_ratios))
+    duration = config.run_duration_s()
+    c_profile = config.c_true if config.c_true is not None else CProfile(1.0, 1.0, duration)
+    plant = Plant(p, dt_s, config.payload_kg)
+    ems = ecus.EngineEcu(p)
+    supervisor: HybridSupervisor
+    if config.name in _PAPER_LIKE:
+        engagements, hold_slip = _PAPER_LIKE[config.name]
+        plant.set_grade(config.grade.angle_rad(0.0))
+        plant.set_steady_cruise(PAPER_SPEED_M_S, PAPER_GEAR)
+        tcu = ecus.Tcu(p, PAPER_GEAR)
+
+        def paper_reference(t_s: float) -> tuple[float, float]:
+            return PAPER_SPEED_M_S, 0.0
+
+        supervisor = PaperSupervisor(plant, ems, tcu, paper_reference, engagements, hold_slip)
+        # start the driver's integrator at the steady-state wheel torque
+        supervisor.driver.preload(
+            plant.motor_torque_nm * p.final_drive_ratio * plant.gear_ratio, PAPER_SPEED_M_S
+        )
+    else:
+        cycle = load_cycle(config.name)
+        plant.set_gear(1)
+        plant.gearbox_clutch_capacity_cmd_nm = p.gearbox_clutch_capacity_max_nm
+        plant.gearbox_clutch_capacity_nm = p.gearbox_clutch_capacity_max_nm
+        plant.gearbox_clutch_locked = True
+        tcu = ecus.Tcu(p, 1)
+        supervisor = CycleSupervisor(plant, ems, tcu, cycle.reference)
+    return Simulation(
+        plant, ems, tcu, supervisor, c_profile, config.grade, name=config.name, duration_s=duration
+    )

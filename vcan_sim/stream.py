@@ -1,0 +1,353 @@
+"""The ECUs on the bus: each frame sampled from the simulation on its schedule, in timestamp order.
+
+Timing. Every ECU (the DBC's sender node) samples its frames every cycle time (GenMsgCycleTime) at
+a fixed phase, a whole number of plant steps drawn once from the seed, so a frame's values are the
+plant's state at that step. It reaches the bus a fixed latency later (drawn once per ECU from
+[jitter, jitter + 0.5 ms]), its second and further frames 0.13 ms after the previous one, and each
+timestamp carries a uniform jitter of ±`jitter_s`. Timestamps are integer microseconds from the
+start of the run, never earlier than the sample they carry.
+
+Values. Physical values (DBC units) with optional Gaussian sensor noise of `noise` × half an LSB
+(σ) on speeds and torques, quantised by the DBC encoding. Speeds at standstill and the engine's
+torques while it does not turn are sent noise-free (an ECU reports a clean zero). Counters advance
+by the integrity profile's rule per transmission; checksums by the profile.
+
+Everything random comes from `random.Random` streams seeded from the seed and a purpose name, so a
+seed and the same arguments give the same frames, byte for byte.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+from vcan_sim.faults import BITS_PER_FRAME, BUS_BITRATE_BIT_S, Fault
+from vcan_sim.frames import FramePacker
+from vcan_sim.params import RPM_PER_RAD_S
+from vcan_sim.simulation import Simulation
+
+#: A frame on the bus: (time from the start of the run in µs, arbitration id, payload).
+Frame = tuple[int, int, bytes]
+
+SECOND_FRAME_GAP_S = 0.00013
+LATENCY_SPREAD_S = 0.0005
+MS_TO_KMH = 3.6
+
+
+@dataclass(frozen=True, slots=True)
+class BusConfig:
+    """How the ECUs behave on the bus.
+
+    Attributes:
+        seed: seeds phases, latencies, jitter, noise, drops and flood.
+        noise: sensor-noise scale; 1.0 is σ of half an LSB, 0 disables it.
+        jitter_s: bound of the uniform timestamp jitter, s.
+        faults: faults to inject.
+    """
+
+    seed: int = 0
+    noise: float = 1.0
+    jitter_s: float = 0.0003
+    faults: tuple[Fault, ...] = ()
+
+
+def _rng(seed: int, purpose: str) -> random.Random:
+    return random.Random(f"vcan-sim/{seed}/{purpose}")
+
+
+class _Slot:
+    """One message's schedule and fault state."""
+
+    __slots__ = (
+        "builder",
+        "checksum",
+        "counter",
+        "delay",
+        "drop",
+        "faulty",
+        "latency_s",
+        "length",
+        "packer",
+        "period_steps",
+        "phase_steps",
+        "silent",
+        "skip",
+        "stuck",
+    )
+
+    def __init__(self, packer: FramePacker, builder: Callable[[], tuple[float, ...]]) -> None:
+        self.packer = packer
+        self.builder = builder
+        self.period_steps = 0
+        self.phase_steps = 0
+        self.latency_s = 0.0
+        self.counter = -1
+        self.drop: list[Fault] = []
+        self.delay: list[Fault] = []
+        self.checksum: list[Fault] = []
+        self.stuck: list[Fault] = []
+        self.skip: list[Fault] = []
+        self.length: list[Fault] = []
+        self.silent: list[Fault] = []
+        self.faulty = False
+
+
+class FrameStream:
+    """Generates the ECU frames of a Simulation, in timestamp order, with faults applied."""
+
+    def __init__(self, sim: Simulation, packers: dict[str, FramePacker], config: BusConfig) -> None:
+        self.sim = sim
+        self.config = config
+        self.packers = packers
+        dt = sim.dt_s
+        builders = self._builders()
+        self.slots: dict[str, _Slot] = {}
+        for name, packer in packers.items():
+            slot = _Slot(packer, builders[name])
+            steps = round(packer.cycle_time_s / dt)
+            if steps < 1 or abs(steps * dt - packer.cycle_time_s) > 1e-9:
+                raise ValueError(f"{name}: cycle time is not a whole number of plant steps")
+            slot.period_steps = steps
+            self.slots[name] = slot
+        # phases and latencies per ECU, drawn in a fixed order
+        timing = _rng(config.seed, "timing")
+        by_ecu: dict[str, list[_Slot]] = {}
+        for name in sorted(self.slots):
+            slot = self.slots[name]
+            by_ecu.setdefault(slot.packer.senders[0] if slot.packer.senders else name, []).append(slot)
+        self.ecu_phase_s: dict[str, float] = {}
+        for ecu in sorted(by_ecu):
+            slots = by_ecu[ecu]
+            phase = timing.randrange(min(s.period_steps for s in slots))
+            latency = config.jitter_s + timing.uniform(0.0, LATENCY_SPREAD_S)
+            for k, slot in enumerate(slots):
+                slot.phase_steps = phase
+                slot.latency_s = latency + k * SECOND_FRAME_GAP_S
+            self.ecu_phase_s[ecu] = phase * dt + latency
+        self._jitter = timing
+        self._drop_rng = _rng(config.seed, "drop")
+        self._flood_rng = _rng(config.seed, "flood")
+        self.floods: list[Fault] = []
+        for f in config.faults:
+            if f.kind == "flood":
+                self.floods.append(f)
+                continue
+            slot = self.slots[f.message]
+            {
+                "drop": slot.drop,
+                "delay": slot.delay,
+                "checksum": slot.checksum,
+                "counter-stuck": slot.stuck,
+                "counter-skip": slot.skip,
+                "length": slot.length,
+                "silent": slot.silent,
+            }[f.kind].append(f)
+            slot.faulty = True
+        self._ecu_bits_per_s = sum(BITS_PER_FRAME / p.cycle_time_s for p in packers.values())
+        used = {p.frame_id for p in packers.values()} | {0x300, 0x301}
+        self._flood_ids = [i for i in range(0x010, 0x800) if i not in used]
+        self._flood_credit = 0.0
+        self._heap: list[tuple[int, int, int, bytes]] = []
+        self._seq = 0
+        self.frames_sent = 0
+
+    # --- frame contents ------------------------------------------------------------------------
+
+    def _builders(self) -> dict[str, Callable[[], tuple[float, ...]]]:
+        sim = self.sim
+        plant = sim.plant
+        ems = sim.ems
+        tcu = sim.tcu
+        hcu = sim.supervisor
+        gauss = _rng(self.config.seed, "noise").gauss
+        k = 0.5 * self.config.noise
+        s_rpm = 0.25 * k
+        s_nm = 0.1 * k
+        s_kmh = 0.03125 * k
+        r_kmh = plant.params.wheel_radius_m * MS_TO_KMH
+
+        def eng_1() -> tuple[float, ...]:
+            w = plant.engine_speed_rad_s
+            t = plant.engine_torque_nominal_nm()
+            if w > 0.0:
+                return (w * RPM_PER_RAD_S + gauss(0.0, s_rpm), t + gauss(0.0, s_nm), float(ems.running))
+            return (0.0, t, float(ems.running))
+
+        def eng_2() -> tuple[float, ...]:
+            ind = plant.engine_torque_indicated_nm()
+            fr = plant.engine_torque_friction_nm()
+            isg = plant.isg_torque_nm
+            if plant.engine_speed_rad_s > 0.0:
+                return (ind + gauss(0.0, s_nm), fr + gauss(0.0, s_nm), isg + gauss(0.0, s_nm))
+            return (ind, fr, isg)
+
+        def mot_1() -> tuple[float, ...]:
+            w = plant.motor_speed_rad_s * RPM_PER_RAD_S
+            if w != 0.0:
+                w += gauss(0.0, s_rpm)
+            return (w, plant.motor_torque_nm + gauss(0.0, s_nm))
+
+        def tcu_1() -> tuple[float, ...]:
+            w = plant.motor_speed_rad_s * RPM_PER_RAD_S
+            if w != 0.0:
+                w += gauss(0.0, s_rpm)
+            return (
+                float(tcu.gear),
+                float(tcu.shift_in_progress),
+                float(plant.gearbox_clutch_locked and not tcu.shift_in_progress),
+                w,
+            )
+
+        def abs_1() -> tuple[float, ...]:
+            v = plant.wheel_speed_rad_s * r_kmh
+            if v == 0.0:
+                return (0.0, 0.0, 0.0, 0.0)
+            return (
+                v + gauss(0.0, s_kmh),
+                v + gauss(0.0, s_kmh),
+                v + gauss(0.0, s_kmh),
+                v + gauss(0.0, s_kmh),
+            )
+
+        def hcu_1() -> tuple[float, ...]:
+            return (float(hcu.clutch_state_reported), float(hcu.hybrid_mode), hcu.clutch_capacity_cmd_nm)
+
+        return {
+            "ENG_1": eng_1,
+            "ENG_2": eng_2,
+            "MOT_1": mot_1,
+            "TCU_1": tcu_1,
+            "ABS_1": abs_1,
+            "HCU_1": hcu_1,
+        }
+
+    # --- emission --------------------------------------------------------------------------------
+
+    def _push(self, t_us: int, can_id: int, data: bytes) -> None:
+        self._seq += 1
+        heapq.heappush(self._heap, (t_us, self._seq, can_id, data))
+
+    def _emit(self, slot: _Slot, t_s: float) -> None:
+        packer = slot.packer
+        if slot.silent and any(f.active(t_s) for f in slot.silent):
+            return
+        mod = packer.counter_modulus
+        if slot.counter < 0:
+            counter = 0
+        elif slot.stuck and any(f.active(t_s) for f in slot.stuck):
+            counter = slot.counter
+        elif slot.skip and any(f.active(t_s) for f in slot.skip):
+            counter = packer.profile.next_counter(packer.profile.next_counter(slot.counter, mod), mod)
+        else:
+            counter = packer.profile.next_counter(slot.counter, mod)
+        slot.counter = counter
+        data: bytearray = packer.pack(slot.builder(), counter)
+        if slot.checksum and any(f.active(t_s) for f in slot.checksum):
+            data[packer.checksum_byte] ^= 0xFF
+        if slot.length:
+            for f in slot.length:
+                if f.active(t_s):
+                    data = data[: int(f.value)]
+                    break
+        jitter = self.config.jitter_s
+        ts = t_s + slot.latency_s + jitter * (2.0 * self._jitter.random() - 1.0)
+        if slot.drop:
+            for f in slot.drop:
+                if f.active(t_s) and self._drop_rng.random() < f.value:
+                    return
+        for f in slot.delay:
+            if f.active(t_s):
+                ts += f.value
+        self._push(round(ts * 1e6), packer.frame_id, bytes(data))
+
+    def _flood(self, start_s: float, span_s: float) -> None:
+        for f in self.floods:
+            if not (f.start_s < start_s + span_s and start_s < f.end_s):
+                continue
+            rate = (f.value * BUS_BITRATE_BIT_S - self._ecu_bits_per_s) / BITS_PER_FRAME
+            if rate <= 0.0:
+                continue
+            self._flood_credit += rate * span_s
+            n = int(self._flood_credit)
+            self._flood_credit -= n
+            rng = self._flood_rng
+            ids = self._flood_ids
+            for i in range(n):
+                ts = start_s + (i + rng.random()) * span_s / n
+                cid = ids[rng.randrange(len(ids))]
+                data = rng.getrandbits(64).to_bytes(8, "little")
+                if f.active(ts):
+                    self._push(round(ts * 1e6), cid, data)
+
+    def frames(
+        self, duration_s: float, on_tick: Callable[[Simulation], None] | None = None
+    ) -> Iterator[Frame]:
+        """Run the simulation to `duration_s` (s), yielding every frame in timestamp order.
+
+        `on_tick` is called at every control instant (t = k × control period) with the state there.
+        """
+        sim = self.sim
+        dt = sim.dt_s
+        total = round(duration_s / dt)
+        slots = list(self.slots.values())
+        hyper = 1
+        for s in slots:
+            hyper = hyper * s.period_steps // math.gcd(hyper, s.period_steps)
+        ctrl = sim.steps_per_control
+        if on_tick is not None:
+            hyper = hyper * ctrl // math.gcd(hyper, ctrl)
+        events: dict[int, list[_Slot]] = {}
+        for s in slots:
+            for off in range(s.phase_steps % s.period_steps, hyper, s.period_steps):
+                events.setdefault(off, []).append(s)
+        if on_tick is not None:
+            for off in range(0, hyper, ctrl):
+                events.setdefault(off, [])
+        schedule = sorted(events.items())
+        ticks = {off for off in events if off % ctrl == 0} if on_tick is not None else set()
+        heap = self._heap
+        heappush = heapq.heappush
+        rand = self._jitter.random
+        jitter = self.config.jitter_s
+        profile = slots[0].packer.profile
+        if any(s.packer.profile is not profile for s in slots):
+            raise ValueError("all played messages must share one integrity profile")
+        next_counter = profile.next_counter
+        base = 0
+        while base < total:
+            if self.floods:
+                self._flood(base * dt, hyper * dt)
+            for off, due in schedule:
+                step = base + off
+                if step >= total:
+                    break
+                sim.advance(step - sim.step_index)
+                now_us = round(step * dt * 1e6)
+                while heap and heap[0][0] <= now_us:
+                    t_us, _, cid, data = heapq.heappop(heap)
+                    self.frames_sent += 1
+                    yield t_us, cid, data
+                if off in ticks and on_tick is not None:
+                    on_tick(sim)
+                t_s = step * dt
+                for slot in due:
+                    if slot.faulty or slot.counter < 0:
+                        self._emit(slot, t_s)
+                        continue
+                    # fast path of _emit for a message without faults
+                    packer = slot.packer
+                    counter = next_counter(slot.counter, packer.counter_modulus)
+                    slot.counter = counter
+                    payload = packer.pack(slot.builder(), counter)
+                    ts = t_s + slot.latency_s + jitter * (2.0 * rand() - 1.0)
+                    self._seq += 1
+                    heappush(heap, (round(ts * 1e6), self._seq, packer.frame_id, bytes(payload)))
+            base += hyper
+        sim.advance(total - sim.step_index)
+        while heap:
+            t_us, _, cid, data = heapq.heappop(heap)
+            self.frames_sent += 1
+            yield t_us, cid, data
