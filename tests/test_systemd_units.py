@@ -25,6 +25,7 @@ INSTALL_PREFIX = "/opt/torquecomp/"
 
 # unit file -> the names it is verified (and started) under
 UNITS = {
+    "torquecomp.service": ["torquecomp.service"],
     "torquecomp@.service": ["torquecomp@can0.service", "torquecomp@vcan0.service"],
     "vcan-sim.service": ["vcan-sim.service"],
 }
@@ -73,6 +74,18 @@ def exec_argv(value: str, instance: str) -> list[str]:
 @pytest.fixture(scope="module")
 def torquecomp() -> dict[str, list[tuple[str, str]]]:
     return parse_unit(UNIT_DIR / "torquecomp@.service")
+
+
+def test_gateway_unit_is_the_template_rendered_for_can0() -> None:
+    """torquecomp.service (the name the gateway installs) cannot drift from the template."""
+    import runpy
+
+    module = runpy.run_path(str(REPO / "tools" / "render-gateway-unit.py"))
+    expected = module["render"]((UNIT_DIR / "torquecomp@.service").read_text(encoding="utf-8"))
+    assert (UNIT_DIR / "torquecomp.service").read_text(encoding="utf-8") == expected
+    unit = parse_unit(UNIT_DIR / "torquecomp.service")
+    assert one(unit, "Unit", "BindsTo") == "sys-subsystem-net-devices-can0.device"
+    assert "--channel can0" in one(unit, "Service", "ExecStart")
 
 
 @pytest.fixture(scope="module")
