@@ -1,0 +1,171 @@
+"""Bench cases: one simulated drive, evaluated on both sensor tiers and with each law.
+
+`simulate(case)` runs the plant once and keeps what both tiers need: the ECU frames as
+the bus would carry them (production tier: quantised, noisy, with phase offsets and
+jitter) and, at every 10 ms control instant, the plant's true signals as a
+`Measurement` snapshot (ideal tier: no CAN, as in the paper's simulation) with the
+true C. `run_ideal` and `run_production` then run a fresh estimator on either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from array import array
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_py.config import Config
+from firmware_py.estimator import Estimator
+from firmware_py.loop import NullSink, replay_frames
+from firmware_py.measurement import QUANTITY_UNITS, Measurement
+from firmware_py.replay import RecordingLoop
+from firmware_py.wiring import build_compensator, with_estimator_overrides
+from vcan_sim.candump import DEFAULT_EPOCH_S
+from vcan_sim.frames import build_packers, load_database
+from vcan_sim.ideal import fill_measurement
+from vcan_sim.profiles import CProfile, GradeProfile
+from vcan_sim.scenarios import ScenarioConfig, build_simulation
+from vcan_sim.stream import BusConfig, FrameStream
+
+_NAMES = tuple(QUANTITY_UNITS)
+TICK_S = 0.01
+
+
+@dataclass(frozen=True, slots=True)
+class Case:
+    """One simulated drive. `c_end` differs from `c_true` for an ageing (drifting) case."""
+
+    scenario: str
+    c_true: float
+    c0: float
+    seed: int
+    c_end: float | None = None
+    duration_s: float | None = None
+    grade: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+    payload_kg: float = 0.0
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.label or self.scenario
+
+
+@dataclass(slots=True)
+class SimRun:
+    """What one simulation leaves for the tiers."""
+
+    case: Case
+    frames: list[tuple[float, int, bytes]]
+    snapshots: list[tuple[Any, ...]]
+    c_true: array = field(default_factory=lambda: array("d"))
+    wall_s: float = 0.0
+
+
+def simulate(case: Case) -> SimRun:
+    """Run the plant for `case`, recording the frames and the ideal snapshots."""
+    import time
+
+    start = time.perf_counter()
+    duration = case.duration_s
+    scenario = ScenarioConfig(case.scenario, duration, None, GradeProfile(case.grade), case.payload_kg)
+    total = scenario.run_duration_s()
+    c_end = case.c_true if case.c_end is None else case.c_end
+    c_profile = CProfile(case.c_true, c_end, total)
+    scenario = dataclasses.replace(scenario, duration_s=total, c_true=c_profile)
+    sim = build_simulation(scenario)
+    stream = FrameStream(sim, build_packers(load_database()), BusConfig(seed=case.seed))
+    m = Measurement()
+    run = SimRun(case, [], [])
+
+    def on_tick(s: Any) -> None:
+        fill_measurement(s, m)
+        run.snapshots.append(tuple(getattr(m, n) for n in _NAMES))
+        run.c_true.append(c_profile.at(s.t_s))
+
+    epoch = float(DEFAULT_EPOCH_S)
+    run.frames = [(epoch + t_us * 1e-6, can_id, data) for t_us, can_id, data in stream.frames(total, on_tick)]
+    run.wall_s = time.perf_counter() - start
+    return run
+
+
+@dataclass(slots=True)
+class Trajectory:
+    """Ĉ against simulation time, and what the estimator did."""
+
+    t_s: array
+    c_hat: array
+    c_true: array
+    adapt_periods: int
+    adapting_steps: int
+    state_final: int
+
+
+def _c_at(run: SimRun, t_s: float) -> float:
+    i = min(max(round(t_s / TICK_S), 0), len(run.c_true) - 1)
+    return run.c_true[i]
+
+
+def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:
+    """The plant's signals straight into the estimator, one step per control instant."""
+    cfg = with_estimator_overrides(config, law, run.case.c0)
+    est = Estimator(cfg.vehicle, cfg.estimator, cfg.law_params[law])
+    m = Measurement()
+    t_hist, c_hist, truth = array("d"), array("d"), array("d")
+    for k, snapshot in enumerate(run.snapshots):
+        for name, value in zip(_NAMES, snapshot, strict=True):
+            setattr(m, name, value)
+        est.step(m, TICK_S, True, True, True)
+        t = (k + 1) * TICK_S
+        t_hist.append(t)
+        c_hist.append(est.c_hat)
+        truth.append(run.c_true[k])
+    return Trajectory(t_hist, c_hist, truth, est.adapt_periods, est.adapting_steps, int(est.state))
+
+
+def run_production(config: Config, run: SimRun, law: str) -> Trajectory:
+    """The frames through the codec and the loop, as `torquecomp replay` runs them."""
+    cfg = with_estimator_overrides(config, law, run.case.c0)
+    comp = build_compensator(cfg, NullSink(), loop_class=RecordingLoop)
+    loop = comp.loop
+    assert isinstance(loop, RecordingLoop)
+    loop.attach_recorder()
+    replay_frames(loop, run.frames)
+    epoch = float(DEFAULT_EPOCH_S)
+    t_hist = array("d", (t - epoch for t in loop.columns["t_s"]))
+    truth = array("d", (_c_at(run, t) for t in t_hist))
+    est = comp.estimator
+    return Trajectory(
+        t_hist, loop.columns["c_hat"], truth, est.adapt_periods, est.adapting_steps, int(est.state)
+    )
+
+
+def metrics(traj: Trajectory, settle_s: float = 300.0) -> dict[str, float | None]:
+    """Final error, time to within 1 %, worst error after that, worst error after `settle_s`."""
+    n = len(traj.c_hat)
+    if n == 0:
+        return {
+            "c_final": math.nan,
+            "abs_error": math.nan,
+            "time_to_1pct_s": None,
+            "max_error_after_1pct": None,
+            "max_error_after_settle": None,
+        }
+    t1 = None
+    worst_after = 0.0
+    worst_settle = 0.0
+    for i in range(n):
+        err = abs(traj.c_hat[i] - traj.c_true[i])
+        if t1 is None and err <= 0.01 * traj.c_true[i]:
+            t1 = traj.t_s[i]
+        if t1 is not None and err > worst_after:
+            worst_after = err
+        if traj.t_s[i] >= settle_s and err > worst_settle:
+            worst_settle = err
+    return {
+        "c_final": traj.c_hat[-1],
+        "abs_error": abs(traj.c_hat[-1] - traj.c_true[-1]),
+        "time_to_1pct_s": t1,
+        "max_error_after_1pct": worst_after if t1 is not None else None,
+        "max_error_after_settle": worst_settle if traj.t_s[-1] >= settle_s else None,
+    }

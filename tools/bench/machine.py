@@ -1,0 +1,43 @@
+"""What machine a benchmark ran on (for the Results tables)."""
+
+from __future__ import annotations
+
+import os
+import platform
+from typing import Any
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU model, core count, Python and library versions, and the load average at the time."""
+    import can
+    import cantools
+    import numpy
+
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (0.0, 0.0, 0.0)
+    cpus = os.cpu_count() or 1
+    info = {
+        "cpu": _cpu_model(),
+        "cores": cpus,
+        "python": platform.python_version(),
+        "python_can": can.__version__,
+        "cantools": cantools.__version__,
+        "numpy": numpy.__version__,
+        "kernel": platform.release(),
+        "load_average_1min": round(load[0], 2),
+    }
+    info["summary"] = (
+        f"{info['cpu']}, {cpus} cores, Python {info['python']}, python-can {info['python_can']}, "
+        f"cantools {info['cantools']}, load {info['load_average_1min']}"
+    )
+    return info
