@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .codegen import Decoder, compile_decoder
 from .config import OUTPUT_QUANTITIES, ContractConfig, MessageRule, SignalRef
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
@@ -195,6 +196,7 @@ class RxMessage:
         "counter_modulus",
         "counter_skips",
         "cycle_s",
+        "decode",
         "fields",
         "fresh",
         "has_net_parts",
@@ -208,7 +210,7 @@ class RxMessage:
         "needs_be",
         "profile",
         "rejected",
-        "staged",
+        "source",
         "timeout_s",
         "timeouts",
     )  # fmt: skip
@@ -243,7 +245,6 @@ class RxMessage:
         self.keep = _keep_mask(self.length, self.checksum_field)
         self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
         self.fields = tuple(fields)
-        self.staged = [0.0] * len(fields)
         self.counter_limit = contract.counter_fail_limit
         self.has_net_parts = any(f.quantity in _NET_TORQUE_PARTS for f in fields)
         integrity = [f for f in (self.checksum_field, self.counter_field) if f is not None]
@@ -256,6 +257,9 @@ class RxMessage:
         self.counter_fail = 0
         self.last_rx_s = -math.inf
         self.fresh = False
+        #: The generated decoder (set by FrameCodec) and its source.
+        self.decode: Decoder | None = None
+        self.source = ""
 
 
 class TxMessage:
@@ -399,6 +403,11 @@ class FrameCodec:
         self._build_rx(dbc, contract, vehicle, cfg)
         self._build_tx(dbc, contract, cfg)
         self._rx_list = tuple(self.rx.values())
+        self._decoders: dict[int, Decoder] = {}
+        for key, rx in self.rx.items():
+            decoder = compile_decoder(rx, self.measurement, self._combine_net)
+            rx.decode = decoder
+            self._decoders[key] = decoder
 
     @classmethod
     def from_contract(cls, contract: ContractConfig, vehicle: VehicleParams) -> FrameCodec:
@@ -555,89 +564,15 @@ class FrameCodec:
     def decode(self, key: int, data: bytes | bytearray, t_s: float) -> bool:
         """Validate one frame and, if it passes, update the measurement record. True if accepted.
 
-        `key` is `key_of(arbitration_id, is_extended)`; `t_s` the receive time, s.
-        Allocates nothing that outlives the call.
+        `key` is `key_of(arbitration_id, is_extended)`; `t_s` the receive time, s. The work is
+        done by the message's generated decoder (`firmware_py.codegen`). Allocates nothing that
+        outlives the call.
         """
-        rx = self.rx.get(key)
-        if rx is None:
+        decoder = self._decoders.get(key)
+        if decoder is None:
             self.unknown_frames += 1
             return False
-        if len(data) != rx.length:
-            rx.rejected[R_LENGTH] += 1
-            return False
-        le = int.from_bytes(data, "little")
-        be = int.from_bytes(data, "big") if rx.needs_be else 0
-        if rx.check_checksum:
-            cf = rx.checksum_field
-            assert cf is not None
-            got = ((be if cf.big_endian else le) >> cf.shift) & ((1 << cf.length) - 1)
-            if got != rx.check(data):
-                rx.rejected[R_CHECKSUM] += 1
-                return False
-        if rx.check_counter:
-            kf = rx.counter_field
-            assert kf is not None
-            counter = ((be if kf.big_endian else le) >> kf.shift) & ((1 << kf.length) - 1)
-            last = rx.last_counter
-            rx.last_counter = counter
-            if last >= 0:
-                if counter == last:
-                    rx.counter_fail = min(rx.counter_fail + 1, rx.counter_limit)
-                    rx.rejected[R_COUNTER] += 1
-                    return False
-                if counter != rx.profile.next_counter(last, rx.counter_modulus):
-                    rx.counter_fail = min(rx.counter_fail + 1, rx.counter_limit)
-                    rx.counter_skips += 1
-                elif rx.counter_fail > 0:
-                    rx.counter_fail -= 1
-            if rx.counter_fail >= rx.counter_limit:
-                rx.rejected[R_COUNTER] += 1
-                return False
-        staged = rx.staged
-        fields = rx.fields
-        for i in range(len(fields)):  # an index, not enumerate(): no tuple per field
-            f = fields[i]
-            raw = ((be if f.big_endian else le) >> f.shift) & f.mask
-            if f.is_float:
-                value = f.float_struct.unpack(f.int_struct.pack(raw))[0]
-                if value != value:
-                    rx.rejected[R_NAN] += 1
-                    return False
-                if not f.raw_min <= value <= f.raw_max:
-                    rx.rejected[R_RANGE] += 1
-                    return False
-            else:
-                if f.sign_bit and raw & f.sign_bit:
-                    raw -= f.modulus
-                if not f.raw_min <= raw <= f.raw_max:
-                    rx.rejected[R_RANGE] += 1
-                    return False
-                if f.lookup:
-                    if raw >= len(f.lookup) or raw < 0:
-                        rx.rejected[R_RANGE] += 1
-                        return False
-                    value = f.lookup[raw]
-                else:
-                    value = raw
-            si = value * f.gain + f.bias
-            if not f.si_min <= si <= f.si_max:
-                rx.rejected[R_RANGE] += 1
-                return False
-            staged[i] = si
-        m = self.measurement
-        for i in range(len(fields)):
-            f = fields[i]
-            setattr(m, f.quantity, int(staged[i]) if f.is_int else staged[i])
-        if self._combine_net and rx.has_net_parts:
-            m.engine_torque_nominal_nm = (
-                m.engine_torque_indicated_nm + m.isg_torque_nm - m.engine_torque_friction_nm
-            )
-        m.t_s = t_s
-        rx.accepted += 1
-        rx.last_rx_s = t_s
-        if not rx.fresh:
-            rx.fresh = True
-        return True
+        return decoder(data, t_s)
 
     def check_timeouts(self, now_s: float) -> None:
         """Update each message's freshness at time `now_s`, s; count fresh-to-stale events."""

@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import gc
-from array import array
 import subprocess
 import sys
-import tracemalloc
 
 import pytest
 
@@ -15,14 +12,31 @@ from firmware_py.loop import CompensatorLoop, NullSink, Schedule, replay_frames
 from firmware_py.replay import RecordingLoop, run_replay
 from firmware_py.wiring import build_compensator
 from tests.conftest import ROOT
+from tools.bench.alloc import AllocationProbe
 
 
 @pytest.fixture(scope="module")
 def paper_log(tmp_path_factory) -> str:
     """60 s of the paper scenario, true C 0.77, as vcan-sim writes it."""
     path = tmp_path_factory.mktemp("logs") / "paper.log"
-    subprocess.run([sys.executable, "-m", "vcan_sim.cli", "--scenario", "paper", "--c-true", "0.77",
-                    "--seed", "3", "--log", str(path)], check=True, capture_output=True, timeout=120)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "vcan_sim.cli",
+            "--scenario",
+            "paper",
+            "--c-true",
+            "0.77",
+            "--seed",
+            "3",
+            "--log",
+            str(path),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
     return str(path)
 
 
@@ -90,8 +104,24 @@ def test_replay_cli_writes_out_dir(tmp_path, paper_log) -> None:
     import json
 
     out = tmp_path / "out"
-    result = subprocess.run([sys.executable, "-m", "firmware_py.cli", "replay", paper_log, "--out", str(out),
-                             "--json", "--c0", "1.0"], capture_output=True, text=True, cwd=ROOT, timeout=120)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "firmware_py.cli",
+            "replay",
+            paper_log,
+            "--out",
+            str(out),
+            "--json",
+            "--c0",
+            "1.0",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     for key in ("frames", "steps", "c_hat_final", "state_final", "adapting_steps", "rejected", "elapsed_s"):
@@ -106,46 +136,15 @@ def test_replay_cli_writes_out_dir(tmp_path, paper_log) -> None:
 
 def test_replay_cli_rejects_bad_options(paper_log) -> None:
     for args, text in ((["--law", "nope"], "--law"), (["--c0", "9"], "--c0")):
-        result = subprocess.run([sys.executable, "-m", "firmware_py.cli", "replay", paper_log, *args],
-                                capture_output=True, text=True, cwd=ROOT, timeout=120)
+        result = subprocess.run(
+            [sys.executable, "-m", "firmware_py.cli", "replay", paper_log, *args],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=120,
+        )
         assert result.returncode == 2 and text in result.stderr
         assert len(result.stderr.strip().splitlines()) == 1
-
-
-class AllocationProbe:
-    """Runs a callable under tracemalloc and gc.callbacks: memory growth and collections."""
-
-    def __init__(self) -> None:
-        self.collections: list[dict] = []
-
-    def _on_gc(self, phase: str, info: dict) -> None:
-        if phase == "start":
-            self.collections.append(info)
-
-    def measure(self, run, steady_periods: int) -> tuple[int, int, int, int]:
-        """Warm up two passes over the input (6,000 periods each), take the baseline over a third,
-        then run `steady_periods` more. Both readings fall on the same phase of the input, so a
-        counter that is a cached small int at one moment and an allocated int at another cannot
-        masquerade as growth, and the baseline peak covers every phase."""
-        assert steady_periods % 6000 == 0
-        # The probe must not count as growth: its callback is registered before tracing starts,
-        # and readings go into a preallocated array (an int above 256 held in a local would be a
-        # 32-byte object alive across the second reading).
-        readings = array("q", [0, 0, 0, 0])
-        gc.callbacks.append(self._on_gc)
-        tracemalloc.start()
-        try:
-            run(12_000)
-            self.collections.clear()  # warm-up collections are allowed; steady ones are not
-            tracemalloc.reset_peak()
-            run(6000)
-            readings[0], readings[1] = tracemalloc.get_traced_memory()
-            run(steady_periods)
-            readings[2], readings[3] = tracemalloc.get_traced_memory()
-        finally:
-            tracemalloc.stop()
-            gc.callbacks.remove(self._on_gc)
-        return readings[0], readings[1], readings[2], readings[3]
 
 
 def _periods(paper_log: str) -> list[list[tuple[float, int, bytes]]]:

@@ -27,8 +27,28 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
     p.set_defaults(func=_accuracy)
 
+    p = actions.add_parser(
+        "perf", help="step time, allocation, replay throughput against a bare cantools decode"
+    )
+    add_config_option(p)
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=3600.0,
+        metavar="S",
+        help="simulated driving in the long log, s (default 3600)",
+    )
+    p.set_defaults(func=_perf)
+
 
 def _accuracy(args: argparse.Namespace) -> int:
     from .accuracy import main
 
     return main(config_from(args), args.json, args.quick, args.jobs)
+
+
+def _perf(args: argparse.Namespace) -> int:
+    from .perf import main
+
+    return main(config_from(args), args.json, args.duration)

@@ -1,0 +1,206 @@
+"""`torquecomp bench perf`: what the compensator costs, measured in one run on the same frames.
+
+Method (printed with the results):
+- the long log: one hour of a WLTC drive (the cycle repeated), 100 Hz per ECU message, written
+  by the simulator once and cached in `build/bench/`; it is parsed once into memory (the parse
+  rate is reported on its own);
+- floor: a bare cantools decode loop over the same in-memory frames, `Message.decode(data,
+  decode_choices=False)` after a dict lookup by identifier;
+- replay: the compensator loop (`replay_frames`: codec with validity checks, one estimator
+  step per 10 ms, output frames encoded) over the same frames; replay/floor is the ratio of
+  the two rates;
+- step time: `CompensatorLoop.step` (estimator, timeouts, encoding; decoding excluded) and
+  `Estimator.step` alone, timed one by one with `perf_counter_ns` over the first 60,000 periods;
+- allocation: `tools.bench.alloc.AllocationProbe` over 30,000 steady periods of decode + step.
+Everything runs in one process on one core; the machine's load average is recorded.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from firmware_py.config import Config
+from firmware_py.loop import CompensatorLoop, NullSink, replay_frames
+from firmware_py.logs import LogStats, read_frames
+from firmware_py.wiring import build_compensator
+
+from .alloc import AllocationProbe
+from .machine import machine_info
+
+LONG_LOG_S = 3600.0
+CACHE = Path("build") / "bench"
+
+
+def long_log(duration_s: float = LONG_LOG_S) -> Path:
+    """The cached long log (written by vcan-sim on first use)."""
+    path = CACHE / f"wltc-{int(duration_s)}s-seed1.log"
+    if not path.exists():
+        CACHE.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        print(f"writing {path} ({duration_s:.0f} s of driving; cached for later runs)", file=sys.stderr)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "vcan_sim.cli",
+                "--scenario",
+                "wltc",
+                "--duration",
+                str(duration_s),
+                "--c-true",
+                "0.9",
+                "--seed",
+                "1",
+                "--log",
+                str(tmp),
+            ],
+            check=True,
+        )
+        tmp.rename(path)
+    return path
+
+
+class TimedLoop(CompensatorLoop):
+    """A loop that times each step (bench only)."""
+
+    def attach_timer(self, limit: int) -> None:
+        self.limit = limit
+        self.step_ns: list[int] = []
+
+    def step(self, t_s: float) -> None:
+        if len(self.step_ns) < self.limit:
+            start = time.perf_counter_ns()
+            super().step(t_s)
+            self.step_ns.append(time.perf_counter_ns() - start)
+        else:
+            super().step(t_s)
+
+
+def _percentiles(values_ns: list[int]) -> tuple[float, float]:
+    ordered = sorted(values_ns)
+    return statistics.median(ordered) / 1000.0, ordered[int(0.99 * (len(ordered) - 1))] / 1000.0
+
+
+def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
+    path = long_log(duration_s)
+    stats = LogStats()
+    start = time.perf_counter()
+    frames = list(read_frames(path, stats))
+    parse_s = time.perf_counter() - start
+    n = len(frames)
+
+    comp = build_compensator(config, NullSink())
+    db = comp.codec.dbc
+    by_id = {m.frame_id: m for m in db.messages}
+    start = time.perf_counter()
+    for _t, key, data in frames:
+        by_id[key].decode(data, decode_choices=False)
+    floor_s = time.perf_counter() - start
+
+    start = time.perf_counter()
+    replay_frames(comp.loop, frames)
+    replay_s = time.perf_counter() - start
+    steps = comp.loop.steps
+
+    # Step times: a fresh loop, each step timed.
+    timed = build_compensator(config, NullSink(), loop_class=TimedLoop)
+    assert isinstance(timed.loop, TimedLoop)
+    timed.loop.attach_timer(60_000)
+    replay_frames(timed.loop, frames[: 60_000 * 6 + 6])
+    step_median, step_p99 = _percentiles(timed.loop.step_ns)
+    est = timed.estimator
+    m = timed.codec.measurement
+    est_ns = []
+    for _ in range(20_000):
+        t0 = time.perf_counter_ns()
+        est.step(m, 0.01, True, True, True)
+        est_ns.append(time.perf_counter_ns() - t0)
+    est_median, est_p99 = _percentiles(est_ns)
+
+    # Allocation over decode + step, phase-aligned on 6,000 periods of the log.
+    alloc = build_compensator(config, NullSink())
+    periods = [frames[i : i + 6] for i in range(0, 36_000, 6)]
+    decode = alloc.codec.decode
+    step = alloc.loop.step
+    position = [0]
+
+    def run(count: int) -> None:
+        k = position[0]
+        for _ in range(count):
+            offset = (k // 6000) * 60.0
+            for t_s, key, data in periods[k % 6000]:
+                decode(key, data, t_s + offset)
+            k += 1
+            step(periods[0][0][0] + offset + 0.01 * (k % 6000 or 6000))
+        position[0] = k
+
+    probe = AllocationProbe()
+    current0, peak0, current1, peak1 = probe.measure(run, 30_000)
+
+    replay_rate = n / replay_s
+    floor_rate = n / floor_s
+    return {
+        "bench": "perf",
+        "log": str(path),
+        "frames": n,
+        "simulated_s": duration_s,
+        "steps": steps,
+        "log_parse_frames_per_s": n / parse_s,
+        "cantools_decode_frames_per_s": floor_rate,
+        "replay_frames_per_s": replay_rate,
+        "replay_to_decode_ratio": replay_rate / floor_rate,
+        "replay_cost_vs_decode": floor_rate / replay_rate,
+        "replay_1h_s": 3600.0 / duration_s * replay_s,
+        "replay_1h_with_parse_s": 3600.0 / duration_s * (replay_s + parse_s),
+        "step_us_median": step_median,
+        "step_us_p99": step_p99,
+        "estimator_step_us_median": est_median,
+        "estimator_step_us_p99": est_p99,
+        "alloc_growth_bytes": max(0, current1 - current0),
+        "alloc_peak_growth_bytes": max(0, peak1 - peak0),
+        "gc_collections": len(probe.collections),
+        "targets": {
+            "replay_to_decode_ratio_min": 0.4,
+            "replay_to_decode_ratio_better": 0.67,
+            "replay_1h_s_max": 10.0,
+        },
+        "machine": machine_info(),
+    }
+
+
+def report(r: dict[str, Any]) -> str:
+    return "\n".join(
+        [
+            "| measure | value |",
+            "|---|---|",
+            f"| frames (1 h of driving, 6 ECU messages at 100 Hz) | {r['frames']:,} |",
+            f"| bare cantools decode | {r['cantools_decode_frames_per_s']:,.0f} frames/s |",
+            f"| replay (codec + validity + estimator + encoding) | {r['replay_frames_per_s']:,.0f} frames/s |",
+            f"| replay / bare decode | {r['replay_to_decode_ratio']:.2f} (target ≥ 0.40; 0.67 better) |",
+            f"| one hour replayed | {r['replay_1h_s']:.1f} s (target < 10 s); with log parsing "
+            f"{r['replay_1h_with_parse_s']:.1f} s |",
+            f"| candump parsing | {r['log_parse_frames_per_s']:,.0f} frames/s |",
+            f"| loop step (decode excluded), median / p99 | {r['step_us_median']:.1f} / {r['step_us_p99']:.1f} µs |",
+            f"| estimator step alone, median / p99 | {r['estimator_step_us_median']:.1f} / "
+            f"{r['estimator_step_us_p99']:.1f} µs |",
+            f"| steady-state allocation (30,000 periods) | {r['alloc_growth_bytes']} B current, "
+            f"{r['alloc_peak_growth_bytes']} B peak growth, {r['gc_collections']} collections |",
+        ]
+    )
+
+
+def main(config: Config, json_path: Path | None, duration_s: float) -> int:
+    result = run_perf(config, duration_s)
+    print(report(result))
+    print(f"\nmeasured on {result['machine']['summary']}")
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+        print(f"wrote {json_path}", file=sys.stderr)
+    return 0
