@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from firmware_py.config import Config
-from firmware_py.loop import CompensatorLoop, NullSink, replay_frames
 from firmware_py.logs import LogStats, read_frames
+from firmware_py.loop import CompensatorLoop, NullSink, replay_frames
 from firmware_py.wiring import build_compensator
 
 from .alloc import AllocationProbe
@@ -181,12 +181,14 @@ def report(r: dict[str, Any]) -> str:
             "|---|---|",
             f"| frames (1 h of driving, 6 ECU messages at 100 Hz) | {r['frames']:,} |",
             f"| bare cantools decode | {r['cantools_decode_frames_per_s']:,.0f} frames/s |",
-            f"| replay (codec + validity + estimator + encoding) | {r['replay_frames_per_s']:,.0f} frames/s |",
+            f"| replay (codec + validity + estimator + encoding) | "
+            f"{r['replay_frames_per_s']:,.0f} frames/s |",
             f"| replay / bare decode | {r['replay_to_decode_ratio']:.2f} (target ≥ 0.40; 0.67 better) |",
             f"| one hour replayed | {r['replay_1h_s']:.1f} s (target < 10 s); with log parsing "
             f"{r['replay_1h_with_parse_s']:.1f} s |",
             f"| candump parsing | {r['log_parse_frames_per_s']:,.0f} frames/s |",
-            f"| loop step (decode excluded), median / p99 | {r['step_us_median']:.1f} / {r['step_us_p99']:.1f} µs |",
+            f"| loop step (decode excluded), median / p99 | {r['step_us_median']:.1f} / "
+            f"{r['step_us_p99']:.1f} µs |",
             f"| estimator step alone, median / p99 | {r['estimator_step_us_median']:.1f} / "
             f"{r['estimator_step_us_p99']:.1f} µs |",
             f"| steady-state allocation (30,000 periods) | {r['alloc_growth_bytes']} B current, "

@@ -339,6 +339,10 @@ cmd_run() {
         -append "console=ttyS0 panic=-1 ${TORQUECOMP_VM_KAPPEND:-quiet loglevel=1} i8042.noaux i8042.nokbd i8042.nopnp mitigations=off"
         -virtfs "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap"
         -virtfs "local,path=$OUT,mount_tag=vmout,security_model=none,multidevs=remap")
+    if [[ -n ${TORQUECOMP_VM_XARGS:-} ]]; then
+        read -r -a xargs_ <<<"$TORQUECOMP_VM_XARGS"
+        qemu+=("${xargs_[@]}")
+    fi
     local t0 t1 rc=0
     t0=$(date +%s.%N)
     timeout -k 5 "$timeout_s" "${qemu[@]}" </dev/null &
