@@ -34,6 +34,7 @@ from typing import Any, ClassVar
 from .codec import EXTENDED_FLAG
 from .config import Config, load_config, replace_bus
 from .errors import TorquecompError
+from .loop import CompensatorLoop, NullSink, Schedule
 from .notify import Notifier
 from .persistence import load_state, save_state
 from .states import EstState
@@ -135,6 +136,9 @@ class BusLink:
         if bus is not None and self.owns_bus:
             with contextlib.suppress(Exception):  # a broken bus may fail to close; it is gone anyway
                 bus.shutdown()
+            if why == "shutdown":
+                log.info("bus %s closed", self.config.bus.channel)
+                return
             self.reopens += 1
             log.warning("bus %s dropped (%s); reopening with back-off", self.config.bus.channel, why)
 
@@ -290,8 +294,12 @@ class Daemon:
         persist: bool | None = None,
         on_step: Callable[[Compensator, float], None] | None = None,
         bus_overrides: dict[str, Any] | None = None,
+        loop_class: type[CompensatorLoop] | None = None,
     ) -> None:
         self.config = config
+        self.loop_class = loop_class
+        #: Receive time (monotonic, s) of the last frame decoded before the latest step.
+        self.last_rx_s = -1.0
         self.bus_overrides = bus_overrides or {}
         self.config_path = config_path
         self.notifier = notifier or Notifier()
@@ -306,11 +314,8 @@ class Daemon:
         self.timing = Timing([0.0] * 65536)
         self.saver: StateSaver | None = None
 
-    @staticmethod
-    def _build(config: Config) -> Compensator:
-        from .loop import NullSink
-
-        return build_compensator(config, NullSink())
+    def _build(self, config: Config) -> Compensator:
+        return build_compensator(config, NullSink(), loop_class=self.loop_class)
 
     # -- state ----------------------------------------------------------------------------------------
 
@@ -409,8 +414,6 @@ class Daemon:
 
     def run(self, duration_s: float = math.inf) -> int:
         """Run until stopped (or for `duration_s`); returns the exit status."""
-        from .loop import Schedule
-
         self.restore()
         if self.persist:
             self.saver = StateSaver(self.config.persistence.path)
@@ -452,6 +455,7 @@ class Daemon:
                 while queue:
                     t_rx, key, data = queue.popleft()
                     decode(key, data, t_rx)
+                    self.last_rx_s = t_rx
                 loop.bus_error = not self.link.healthy or self.link.bus is None
                 loop.step(t_s)
                 if self.on_step is not None:

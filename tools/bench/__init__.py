@@ -41,6 +41,32 @@ def add_parser(sub: Any) -> None:
     )
     p.set_defaults(func=_perf)
 
+    p = actions.add_parser("hil", help="simulator and daemon over a real-time bus: latency, jitter, drops")
+    add_config_option(p)
+    p.add_argument("--interface", choices=("virtual", "socketcan"), default="virtual")
+    p.add_argument("--channel", default="torquecomp-hil", metavar="NAME", help="bus channel (e.g. vcan0)")
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="write trajectory.csv, truth.csv and bench.json there (for `torquecomp plot DIR`)",
+    )
+    p.add_argument("--scenario", default="paper", help="simulator scenario (default paper)")
+    p.add_argument("--c-true", type=float, default=0.77, metavar="X", help="true C (default 0.77)")
+    p.add_argument("--c0", type=float, default=1.0, metavar="X", help="initial C^ (default 1.0)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--duration", type=float, metavar="S", help="run length, s (default: the scenario's)")
+    p.add_argument(
+        "--flood",
+        type=float,
+        default=0.0,
+        metavar="LOAD",
+        help="add unrelated IDs up to LOAD x 1 Mbit/s in all (0.98: a full bus, ~7,800 frames/s)",
+    )
+    p.add_argument("--quiet", action="store_true", help="do not print C^ once a second")
+    p.set_defaults(func=_hil)
+
 
 def _accuracy(args: argparse.Namespace) -> int:
     from .accuracy import main
@@ -52,3 +78,9 @@ def _perf(args: argparse.Namespace) -> int:
     from .perf import main
 
     return main(config_from(args), args.json, args.duration)
+
+
+def _hil(args: argparse.Namespace) -> int:
+    from .hil import main
+
+    return main(config_from(args), args)
