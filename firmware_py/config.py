@@ -205,7 +205,7 @@ def _coerce(file: str, key: str, value: object, hint: object) -> object:
         if not isinstance(value, str) or not value:
             raise ConfigError(file, key, _describe(value), "a path (string)")
         path = Path(value)
-        return path if path.is_absolute() else (Path(file).parent / path)
+        return path if path.is_absolute() else (Path(file).resolve().parent / path)
     origin = typing.get_origin(hint)
     if origin is tuple:
         (item, _ellipsis) = typing.get_args(hint)

@@ -67,6 +67,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="do not print C^ once a second")
     p.set_defaults(func=_hil)
 
+    p = actions.add_parser("report", help="rebuild the README's Results section from the benches' JSON files")
+    p.add_argument("--results", type=Path, default=Path("results"), metavar="DIR")
+    p.add_argument("--readme", type=Path, default=Path("README.md"), metavar="FILE")
+    p.set_defaults(func=_report)
+
 
 def _accuracy(args: argparse.Namespace) -> int:
     from .accuracy import main
@@ -84,3 +89,11 @@ def _hil(args: argparse.Namespace) -> int:
     from .hil import main
 
     return main(config_from(args), args)
+
+
+def _report(args: argparse.Namespace) -> int:
+    from .report import update_readme
+
+    update_readme(args.readme, args.results)
+    print(f"updated {args.readme} from {args.results}/")
+    return 0
