@@ -35,6 +35,9 @@ class LogStats:
     skipped: int = 0
     error: str = ""
     first_malformed_line: int = 0
+    #: Size of the file, and the bytes of it read so far (text logs only): for progress bars.
+    size_bytes: int = 0
+    read_bytes: int = 0
 
 
 def _suffixes(path: Path) -> tuple[str, bool]:
@@ -54,6 +57,7 @@ def read_frames(path: str | Path, stats: LogStats) -> Iterator[tuple[float, int,
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
     suffix, compressed = _suffixes(path)
+    stats.size_bytes = 0 if compressed else path.stat().st_size
     if suffix == ".log":
         with (
             gzip.open(path, "rt", encoding="ascii", errors="replace")
@@ -72,6 +76,7 @@ def read_frames(path: str | Path, stats: LogStats) -> Iterator[tuple[float, int,
 
 def _read_candump(lines: IO[str], stats: LogStats) -> Iterator[tuple[float, int, bytes]]:
     for number, line in enumerate(lines, 1):
+        stats.read_bytes += len(line)
         line = line.strip()
         if not line:
             continue

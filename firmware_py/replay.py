@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from array import array
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -11,6 +12,7 @@ from typing import IO, Any
 from .config import Config
 from .logs import LogStats, read_frames
 from .loop import CompensatorLoop, replay_frames
+from .progress import Progress
 from .states import EstReason, EstState
 from .wiring import Compensator, build_compensator
 
@@ -115,7 +117,7 @@ def run_replay(
             comp.loop.attach_recorder()
         stats = LogStats()
         start = time.perf_counter()
-        jumps = replay_frames(comp.loop, read_frames(log, stats))
+        jumps = replay_frames(comp.loop, _with_progress(read_frames(log, stats), stats))
         elapsed = time.perf_counter() - start
     finally:
         if stream is not None:
@@ -124,6 +126,22 @@ def run_replay(
     if out_dir is not None and isinstance(comp.loop, RecordingLoop):
         write_trajectory(out_dir / "trajectory.csv", comp.loop)
     return result
+
+
+def _with_progress(
+    frames: Iterator[tuple[float, int, bytes]], stats: LogStats, every: int = 50_000
+) -> Iterator[tuple[float, int, bytes]]:
+    """The frames, with a progress bar on a terminal for logs long enough to need one."""
+    progress: Progress | None = None
+    for i, frame in enumerate(frames, 1):
+        if i % every == 0 and stats.size_bytes:
+            if progress is None:
+                progress = Progress(stats.size_bytes, "replay")
+            progress.update(stats.read_bytes)
+        yield frame
+    if progress is not None:
+        progress.update(stats.size_bytes)
+        progress.close()
 
 
 def write_trajectory(path: Path, loop: RecordingLoop) -> None:

@@ -97,3 +97,27 @@ def test_corrupt_binary_log_stops_with_an_error_not_a_crash(tmp_path) -> None:
     except LogFormatError:
         return  # refused at open: a clear error is acceptable too
     assert stats.frames == len(frames) <= 50
+
+
+def test_progress_only_on_a_terminal(capsys) -> None:
+    from firmware_py.progress import Progress
+
+    p = Progress(10, "x")
+    p.enabled = False
+    p.advance(5)
+    p.close()
+    assert capsys.readouterr().err == ""
+    p = Progress(200_000, "replay")
+    p.enabled = True
+    p.update(100_000)
+    p.close()
+    err = capsys.readouterr().err
+    assert "replay [" in err and "50 %" in err
+
+
+def test_text_logs_report_bytes_read_for_progress(tmp_path) -> None:
+    path = tmp_path / "x.log"
+    path.write_text(CANDUMP, encoding="ascii")
+    stats = LogStats()
+    list(read_frames(path, stats))
+    assert stats.size_bytes == path.stat().st_size == stats.read_bytes

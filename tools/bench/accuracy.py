@@ -19,10 +19,10 @@ from typing import Any
 
 from firmware_py.config import Config
 from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
+from firmware_py.progress import Progress
 
 from .cases import Case, metrics, run_ideal, run_production, simulate
 from .machine import machine_info
-from .progress import Progress
 
 LAWS = (PAPER_LAW, DEFAULT_LAW)
 TIERS = ("ideal", "production")
