@@ -12,7 +12,7 @@ from firmware_py.loop import CompensatorLoop, NullSink, Schedule, replay_frames
 from firmware_py.replay import RecordingLoop, run_replay
 from firmware_py.wiring import build_compensator
 from tests.conftest import ROOT
-from tools.bench.alloc import AllocationProbe
+from tools.bench.alloc import AllocationProbe, decode_and_step
 
 
 @pytest.fixture(scope="module")
@@ -201,22 +201,8 @@ def test_decoding_and_stepping_allocate_nothing(shipped_config, paper_log) -> No
     """18,000 periods of the whole loop: six frames decoded, one step, output frames encoded."""
     periods = _periods(paper_log)
     comp = build_compensator(shipped_config, NullSink())
-    decode = comp.codec.decode
-    step = comp.loop.step
-    position = [0]
-
-    def run(count: int) -> None:
-        k = position[0]
-        for _ in range(count):
-            offset = (k // 6000) * 60.0
-            for t_s, key, data in periods[k % 6000]:
-                decode(key, data, t_s + offset)
-            k += 1
-            step(periods[0][0][0] + offset + 0.01 * (k % 6000 or 6000))
-        position[0] = k
-
     probe = AllocationProbe()
-    current0, peak0, current1, peak1 = probe.measure(run, 12_000)
+    current0, peak0, current1, peak1 = probe.measure(decode_and_step(comp, periods), 12_000)
     assert comp.estimator.adapting_steps > 0
     assert comp.codec.rejected_total() == 0
     assert probe.collections == []

@@ -9,6 +9,7 @@ import gc
 import tracemalloc
 from array import array
 from collections.abc import Callable
+from typing import Any
 
 
 class AllocationProbe:
@@ -45,3 +46,28 @@ class AllocationProbe:
             tracemalloc.stop()
             gc.callbacks.remove(self._on_gc)
         return readings[0], readings[1], readings[2], readings[3]
+
+
+def decode_and_step(comp: Any, periods: list[list[tuple[float, int, bytes]]]) -> Callable[[int], None]:
+    """`run(count)` for `AllocationProbe.measure`: `count` periods of a compensator's whole loop.
+
+    Each period decodes its frames and runs one step; the 6,000 periods of `periods` (60 s at
+    10 ms; a multiple of 16 so that alive counters continue) repeat with time shifted by 60 s.
+    """
+    assert len(periods) == 6000
+    decode = comp.codec.decode
+    step = comp.loop.step
+    t0 = periods[0][0][0]
+    position = [0]
+
+    def run(count: int) -> None:
+        k = position[0]
+        for _ in range(count):
+            offset = (k // 6000) * 60.0
+            for t_s, key, data in periods[k % 6000]:
+                decode(key, data, t_s + offset)
+            k += 1
+            step(t0 + offset + 0.01 * (k % 6000 or 6000))
+        position[0] = k
+
+    return run

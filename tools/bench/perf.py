@@ -30,7 +30,7 @@ from firmware_py.logs import LogStats, read_frames
 from firmware_py.loop import CompensatorLoop, NullSink, replay_frames
 from firmware_py.wiring import build_compensator
 
-from .alloc import AllocationProbe
+from .alloc import AllocationProbe, decode_and_step
 from .machine import machine_info
 
 LONG_LOG_S = 3600.0
@@ -126,22 +126,8 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
     # Allocation over decode + step, phase-aligned on 6,000 periods of the log.
     alloc = build_compensator(config, NullSink())
     periods = [frames[i : i + 6] for i in range(0, 36_000, 6)]
-    decode = alloc.codec.decode
-    step = alloc.loop.step
-    position = [0]
-
-    def run(count: int) -> None:
-        k = position[0]
-        for _ in range(count):
-            offset = (k // 6000) * 60.0
-            for t_s, key, data in periods[k % 6000]:
-                decode(key, data, t_s + offset)
-            k += 1
-            step(periods[0][0][0] + offset + 0.01 * (k % 6000 or 6000))
-        position[0] = k
-
     probe = AllocationProbe()
-    current0, peak0, current1, peak1 = probe.measure(run, 30_000)
+    current0, peak0, current1, peak1 = probe.measure(decode_and_step(alloc, periods), 30_000)
 
     replay_rate = n / replay_s
     floor_rate = n / floor_s
