@@ -189,3 +189,17 @@ def test_cli_check_ok(tmp_path) -> None:
     result = run_cli("dbc", "check")
     assert result.returncode == 0, result.stderr
     assert result.stdout.startswith("OK:")
+
+
+def test_shipped_file_documents_the_defaults(shipped_config) -> None:
+    """Every value written in the shipped, commented example is the code's default: they cannot drift."""
+    from firmware_py.config import BusConfig, LoopConfig
+    from firmware_py.laws.params import LAW_PARAMS, EstimatorParams
+    from firmware_py.vehicle import VehicleParams
+
+    assert shipped_config.vehicle == VehicleParams()
+    assert shipped_config.estimator == EstimatorParams()
+    for name, cls in LAW_PARAMS.items():
+        assert shipped_config.law_params[name] == cls(), name
+    assert shipped_config.bus == BusConfig()
+    assert shipped_config.loop == LoopConfig()

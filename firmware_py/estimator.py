@@ -1,0 +1,140 @@
+"""The estimator: an adaptive law, the enable logic and the state machine (DBC TQC_1.EstState). Pure.
+
+`Estimator.step` runs once per loop period. Its state, as the DBC enumerates it:
+
+=========  =========================================================================  ============
+state      when                                                                       reason
+=========  =========================================================================  ============
+INIT       no valid and fresh inputs seen yet since start-up (or `reset`)             STARTUP
+FAULT      a needed input is stale or invalid                                         INPUT_STALE,
+                                                                                      INPUT_INVALID
+DEGRADED   the bus refuses frames (`bus_ok` False); Ĉ held and still sent             BUS_ERROR
+HOLD       an enable condition fails (`firmware_py.enable`) or the law's excitation   the condition
+           figure is below the threshold                                              or LOW_EXCITATION
+ADAPTING   the law updates Ĉ                                                          NONE
+CONVERGED  the law updates Ĉ and judges it settled (uncertainty below the threshold)  NONE
+=========  =========================================================================  ============
+
+Outside ADAPTING and CONVERGED, Ĉ is held bit for bit. Nothing here allocates per step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from .enable import EnableLogic
+from .laws import make_law
+from .laws.base import Law
+from .laws.params import EstimatorParams
+from .measurement import Measurement
+from .states import EstReason, EstState
+from .vehicle import VehicleParams
+
+
+class Estimator:
+    """Law + enable logic + state machine (see the module docstring).
+
+    Attributes (updated by every `step`):
+        c_hat: the estimate Ĉ.
+        compensated_torque_nm: Ĉ · T'_e_net of the latest measurement, N·m.
+        state: an `EstState`.
+        reason: an `EstReason` (NONE while adapting).
+        excitation: the law's excitation figure in [0, 1].
+        adapting_steps: steps in ADAPTING or CONVERGED since start-up or `reset`.
+        adapt_periods: the law's count of adaptation periods.
+        law: the adaptive law; enable: the `EnableLogic`; vehicle, params: the settings.
+    """
+
+    __slots__ = (
+        "_started",
+        "adapt_periods",
+        "adapting_steps",
+        "c_hat",
+        "compensated_torque_nm",
+        "enable",
+        "excitation",
+        "law",
+        "params",
+        "reason",
+        "state",
+        "vehicle",
+    )
+
+    def __init__(
+        self, vehicle: VehicleParams, params: EstimatorParams | None = None, law_params: Any = None
+    ) -> None:
+        """`params` None: defaults; `law_params`: the chosen law's parameter dataclass (None: defaults)."""
+        self.vehicle = vehicle
+        self.params = params if params is not None else EstimatorParams()
+        self.law: Law = make_law(self.params.law, vehicle, law_params, self.params)
+        self.enable = EnableLogic(vehicle, self.params)
+        self._init_outputs()
+
+    def _init_outputs(self) -> None:
+        self._started = False
+        self.state = EstState.INIT
+        self.reason = EstReason.STARTUP
+        self.c_hat = self.law.c_hat
+        self.compensated_torque_nm = 0.0
+        self.excitation = 0.0
+        self.adapting_steps = 0
+        self.adapt_periods = self.law.adapt_periods
+
+    def reset(self, c0: float | None = None) -> None:
+        """Start again from Ĉ = `c0` (None: the configured c0), state INIT; ValueError outside the bounds."""
+        self.law.reset(self.params.c0 if c0 is None else c0)
+        self.enable.reset()
+        self._init_outputs()
+
+    def step(self, m: Measurement, dt_s: float, inputs_valid: bool, inputs_fresh: bool, bus_ok: bool) -> None:
+        """One loop period of `dt_s` seconds on the latest measurement `m`."""
+        law = self.law
+        if not self._started:
+            if inputs_valid and inputs_fresh:
+                self._started = True
+            else:
+                law.step(m, dt_s, False)
+                self.state = EstState.INIT
+                self.reason = EstReason.STARTUP
+                self._publish(m)
+                return
+        reason = self.enable.update(m, dt_s, inputs_valid, inputs_fresh)
+        if reason is EstReason.INPUT_STALE or reason is EstReason.INPUT_INVALID:
+            law.step(m, dt_s, False)
+            self.state = EstState.FAULT
+        elif not bus_ok:
+            law.step(m, dt_s, False)
+            self.state = EstState.DEGRADED
+            reason = EstReason.BUS_ERROR
+        elif reason is not EstReason.NONE:
+            law.step(m, dt_s, False)
+            self.state = EstState.HOLD
+        else:
+            law.step(m, dt_s, True)
+            if law.updated:
+                self.state = EstState.CONVERGED if law.converged else EstState.ADAPTING
+                self.adapting_steps += 1
+            else:
+                self.state = EstState.HOLD
+                reason = EstReason.LOW_EXCITATION
+        self.reason = reason
+        self._publish(m)
+
+    def _publish(self, m: Measurement) -> None:
+        law = self.law
+        c = law.c_hat
+        self.c_hat = c
+        self.compensated_torque_nm = c * m.engine_torque_nominal_nm
+        self.excitation = law.excitation
+        self.adapt_periods = law.adapt_periods
+
+    def export_state(self) -> list[float]:
+        """The law's learned state (Ĉ first), for persistence."""
+        return self.law.export_state()
+
+    def import_state(self, values: Sequence[float]) -> None:
+        """Restore the law's state; ValueError for a wrong length or value (nothing changed then)."""
+        self.law.import_state(values)
+        self.c_hat = self.law.c_hat
+        self.adapt_periods = self.law.adapt_periods

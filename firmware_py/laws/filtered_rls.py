@@ -1,0 +1,632 @@
+"""The default law: eq. 5 with damping, one band-pass on both sides, nuisance-free start, weighted RLS.
+
+Model (eq. 5 with the shaft damping, the gearbox mesh loss and the gear-set inertia)::
+
+    C T'_e_net = κ T_o / i_t - T_m + dL/dt,   L = J_e1 ω_e + (J_c + J_m + J_g/i_t²) ω_t
+    dT_o/dt    = k_o θ' + c_o θ'',            θ' = ω_t/i_t - i_f ω_w
+
+with κ = 1 + (1 - η) sign(T_o) the mesh loss at the gearbox output. Both sides go through the same
+band-pass H(s) = sᵖ F(s), F(s) = aⁿ/(s+a)ⁿ. Integrating by parts moves every derivative onto the
+filter's kernel, so nothing measured is differentiated or integrated::
+
+    C sᵖF[T'] = (k_o sᵖ⁻¹F[κθ'] + c_o sᵖF[κθ']) / i_t - sᵖF[T_m] + sᵖ⁺¹F[L]  (+ δ ζ)
+
+Each filtered value is the integral of a signal against a sampled kernel ψ⁽ᵠ⁾(τ), a combination of
+bₘ(τ) = (aτ)ᵐ/m! e^(-aτ): the trapezoid rule applied to smooth kernels that vanish with several
+derivatives at τ = 0, so no differentiation lag and no integration drift. The sums Σⱼ bₘ(t - tⱼ) uⱼ
+are computed exactly by a cascade of n identical first-order sections per signal, whose impulse
+responses span the same functions (`cascade_coefficients` gives the change of basis).
+
+δ ζ, ζ = (k_o/i_t²) sᵖF[ω_t], is the error a relative delay δ between the motor-speed and the
+wheel-speed samples (different ECUs, different sampling instants) puts into the twist rate; δ is
+estimated with C (its regressor is in quadrature with C's, so it costs little).
+
+Every enabled stretch starts its filters from zero on the signals' changes since its first sample.
+What the filters cannot know about the time before (the initial acceleration and twist rate, the
+first sample's noise) enters as two known transient shapes (the filters' step responses) with
+unknown amplitudes; they are estimated over the stretch and eliminated (Schur complement), so no
+warm-up time is thrown away.
+
+[C, δ] is the weighted least-squares solution over all stretches; Ĉ is projected onto
+[c_min, c_max]. Samples are weighted by the inverse of the predicted noise variance of the
+regression in the current gear (sensor noise through the kernels); a sample counts, and forgetting
+runs, only while the excitation figure reaches the threshold, so there is no covariance wind-up
+without excitation. docs/laws.md derives all of it and reports the results.
+"""
+
+from __future__ import annotations
+
+import math
+from array import array
+from collections.abc import Sequence
+from fractions import Fraction
+
+import numpy as np
+
+from ..measurement import Measurement
+from ..vehicle import VehicleParams
+from .base import Law, WheelSelection, check_dt
+from .params import DEFAULT_LAW, EstimatorParams, FilteredRlsParams
+
+#: Banks of filter states, one per filtered signal.
+_BANK_X = 0  # ΔT'_e_net
+_BANK_TM = 1  # ΔT_m
+_BANK_TH = 2  # κ θ' (twist rate, not differenced)
+_BANK_L = 3  # ΔL (angular momentum of the input side)
+_BANK_WT = 4  # Δω_t (gearbox input speed)
+_BANK_STEP = 5  # unit step since the stretch's first sample
+_BANKS = 6
+#: Input torque (Ĉ T' + T_m) beyond which the sign of the shaft torque is taken as known, N·m.
+_SIGN_HYSTERESIS_NM = 5.0
+
+
+def kernel_coefficients(n: int, q: int) -> list[float]:
+    """c with ψ⁽ᵠ⁾ = a^(q+1) Σₘ cₘ bₘ for ψ = a b_(n-1), the impulse response of aⁿ/(s+a)ⁿ."""
+    c = [0.0] * n
+    c[n - 1] = 1.0
+    for _ in range(q):
+        d = [0.0] * n
+        for m in range(n):
+            d[m] -= c[m]
+            if m >= 1:
+                d[m - 1] += c[m]
+        c = d
+    return c
+
+
+def _pascal_inverse(n: int) -> list[list[Fraction]]:
+    """Inverse of P[k][j] = C(k+j, j), k, j < n (exact): rows give kᵐ in the basis C(k+j, j)."""
+    a = [
+        [Fraction(math.comb(k + j, j)) for j in range(n)] + [Fraction(int(i == k)) for i in range(n)]
+        for k in range(n)
+    ]
+    for col in range(n):
+        pivot = next(r for r in range(col, n) if a[r][col] != 0)
+        a[col], a[pivot] = a[pivot], a[col]
+        lead = a[col][col]
+        a[col] = [v / lead for v in a[col]]
+        for r in range(n):
+            if r != col and a[r][col] != 0:
+                f = a[r][col]
+                a[r] = [v - f * w for v, w in zip(a[r], a[col], strict=True)]
+    return [row[n:] for row in a]
+
+
+def cascade_coefficients(c: Sequence[float], x: float) -> list[float]:
+    """Coefficients d with Σₘ cₘ bₘ(kT) = Σⱼ dⱼ hⱼ(k) for all k ≥ 0, where hⱼ is the impulse response
+    of j+1 identical sections y <- r y + (1-r) u, hⱼ(k) = (1-r)^(j+1) C(k+j, j) rᵏ, r = e^(-x), x = aT.
+    """
+    n = len(c)
+    inv = _pascal_inverse(n)
+    g = -math.expm1(-x)
+    # kᵐ = Σ_j A[m][j] C(k+j, j) with A = (P⁻¹ applied to the vectors k ↦ kᵐ at k = 0..n-1)
+    powers = [[Fraction(k**m) for k in range(n)] for m in range(n)]
+    d = [0.0] * n
+    for m in range(n):
+        if c[m] == 0.0:
+            continue
+        scale = c[m] * x**m / math.factorial(m)
+        for j in range(n):
+            a_mj = sum((inv[j][k] * powers[m][k] for k in range(n)), Fraction(0))
+            if a_mj:
+                d[j] += scale * float(a_mj) / g ** (j + 1)
+    return d
+
+
+class FilteredRlsLaw(Law):
+    """See the module docstring.
+
+    State for persistence (`STATE_SIZE` = 7): [Ĉ, δ (s), the information matrix of (C, δ) as
+    three normalised entries (CC, Cδ, δδ), residual power, adapt_periods].
+
+    Attributes beyond `Law`'s:
+        delay_s: the estimated relative delay δ of the motor speed against the wheel speeds, s.
+        uncertainty: estimated standard uncertainty of Ĉ (1σ), dimensionless.
+        information: information behind Ĉ, in seconds of data at the reference excitation.
+        residual: normalised residual power (1.0 = the predicted sensor noise alone).
+    """
+
+    __slots__ = (
+        "_cl",
+        "_cth",
+        "_cx",
+        "_cxt",
+        "_dt",
+        "_e_k",
+        "_e_kc",
+        "_e_l",
+        "_e_x",
+        "_exc_alpha",
+        "_exc_power",
+        "_forget_rate",
+        "_gain",
+        "_gear",
+        "_i_f",
+        "_j_engine",
+        "_j_input",
+        "_k_neg",
+        "_k_pos",
+        "_kappa",
+        "_kzeta",
+        "_l0",
+        "_m_pp",
+        "_m_pq",
+        "_m_qq",
+        "_min_steps",
+        "_n",
+        "_n_corr",
+        "_phi_ref",
+        "_pole",
+        "_q_p",
+        "_q_q",
+        "_r_pp",
+        "_r_pq",
+        "_r_qq",
+        "_r_ref",
+        "_r_ref_q",
+        "_res_alpha",
+        "_rhs_p",
+        "_rhs_q",
+        "_running",
+        "_s",
+        "_s_1z",
+        "_s_2z",
+        "_s_11",
+        "_s_12",
+        "_s_22",
+        "_s_p1",
+        "_s_p2",
+        "_s_pp",
+        "_s_pq",
+        "_s_pz",
+        "_s_q1",
+        "_s_q2",
+        "_s_qq",
+        "_s_qz",
+        "_sk_cqm",
+        "_steps",
+        "_stretch_valid",
+        "_timing",
+        "_tm0",
+        "_w",
+        "_w_ref",
+        "_wt0",
+        "_x0",
+        "delay_s",
+        "information",
+        "params",
+        "residual",
+        "uncertainty",
+        "wheels",
+    )
+
+    name = DEFAULT_LAW
+    STATE_SIZE = 7
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        params: FilteredRlsParams | None = None,
+        estimator: EstimatorParams | None = None,
+    ) -> None:
+        super().__init__(vehicle, params, estimator)
+        p = params if params is not None else FilteredRlsParams()
+        self.params = p
+        if p.clutch_side_engine_inertia_kg_m2 > vehicle.engine_inertia_kg_m2:
+            raise ValueError("clutch_side_engine_inertia_kg_m2: must not exceed the engine inertia J_e")
+        if p.mesh_efficiencies and len(p.mesh_efficiencies) != len(vehicle.gear_ratios):
+            raise ValueError("mesh_efficiencies: needs one value per gear (or none)")
+        self.wheels = WheelSelection(("fl", "fr", "rl", "rr") if p.use_all_wheels else vehicle.driven_wheels)
+        n = p.filter_order
+        self._n = n
+        self._s = array("d", bytes(8 * n * _BANKS))
+        self._cx = array("d", bytes(8 * n))
+        self._cxt = array("d", bytes(8 * n))
+        self._cth = array("d", bytes(8 * n))
+        self._cl = array("d", bytes(8 * n))
+        self._sk_cqm = array("d", bytes(8 * n))
+        self._timing = p.timing_term
+        self._i_f = vehicle.final_drive_ratio
+        self._j_engine = vehicle.engine_inertia_kg_m2 - p.clutch_side_engine_inertia_kg_m2
+        self._running = False
+        self._stretch_valid = False
+        self._gear = 0
+        self._dt = 0.0
+        self.delay_s = 0.0
+        self.uncertainty = math.inf
+        self.information = 0.0
+        self.residual = 1.0
+        self._m_pp = self._m_pq = self._m_qq = self._rhs_p = self._rhs_q = 0.0
+        self._setup_period(0.01)
+        self._clear_stretch()
+        self._reset_learning()
+
+    # --- set-up (not on the per-step path) -------------------------------------------------------
+
+    def _setup_period(self, dt_s: float) -> None:
+        """Recursion and output coefficients, kernel energies and reference levels for period `dt_s`."""
+        p = self.params
+        n = self._n
+        a = 2.0 * math.pi * p.bandwidth_hz
+        x = a * dt_s
+        self._pole = math.exp(-x)
+        self._gain = -math.expm1(-x)
+        q = p.derivative_order
+        cq = kernel_coefficients(n, q)
+        cq1 = kernel_coefficients(n, q + 1)
+        cqm = kernel_coefficients(n, q - 1)
+        sx = dt_s * a ** (q + 1)
+        sl = dt_s * a ** (q + 2)
+        sk = dt_s * a**q
+        for m in range(n):
+            self._cx[m] = sx * cq[m]
+            self._cl[m] = sl * cq1[m]
+            self._sk_cqm[m] = sk * cqm[m]
+        # the torques' kernel evaluated at τ + lead: b_m(τ + d) = e^(-ad) Σ_i (ad)^i/i! b_(m-i)(τ)
+        ad = a * p.torque_lead_s
+        for j in range(n):
+            acc = 0.0
+            term = 1.0
+            for m in range(j, n):
+                if m > j:
+                    term *= ad / (m - j)
+                acc += cq[m] * term
+            self._cxt[j] = sx * math.exp(-ad) * acc
+        # the banks are cascades of identical first-order sections: output coefficients in that basis
+        for vec in (self._cx, self._cl, self._sk_cqm, self._cxt):
+            d = cascade_coefficients(list(vec), x)
+            for j in range(n):
+                vec[j] = d[j]
+        # energies Σ_k h_k² of the sampled kernels (white-noise gains) and the correlation length
+        # of the estimate's noise, 1 + 2 Σ_l ρ_k(l) ρ_x(l) (noise kernel against regressor kernel)
+        steps = int((n + 40.0) / x) + 1
+        kk = np.arange(steps, dtype=float) * x
+        basis = np.empty((steps, n))
+        power = np.ones(steps)
+        for m in range(n):
+            if m:
+                power = power * kk / m
+            basis[:, m] = power * np.exp(-kk)
+        hx = basis @ np.asarray(cq) * sx
+        hl = basis @ np.asarray(cq1) * sl
+        hk = basis @ np.asarray(cqm) * sk
+        self._e_x = float(hx @ hx)
+        self._e_l = float(hl @ hl)
+        self._e_k = float(hk @ hk)
+        self._e_kc = float(hk @ hx)
+        size = 1 << (2 * steps - 1).bit_length()
+        fk = np.fft.rfft(hk, size)
+        fx = np.fft.rfft(hx, size)
+        rho_k = np.fft.irfft(fk * np.conj(fk), size)[:steps] / self._e_k
+        rho_x = np.fft.irfft(fx * np.conj(fx), size)[:steps] / self._e_x
+        self._n_corr = float(max(1.0, 1.0 + 2.0 * float(rho_k[1:] @ rho_x[1:])))
+        # reference excitation: a sine of excitation_ref_nm at the band's centre
+        wc = a * math.sqrt(q / (n - q))
+        gain = wc**q * (a * a / (wc * wc + a * a)) ** (0.5 * n)
+        self._phi_ref = gain * p.excitation_ref_nm / math.sqrt(2.0)
+        self._exc_alpha = dt_s / (p.excitation_time_s + dt_s)
+        self._res_alpha = dt_s / (p.residual_time_s + dt_s)
+        self._min_steps = int(p.min_stretch_s / dt_s + 0.5)
+        ratios = self.vehicle.gear_ratios
+        self._w_ref = 1.0 / self._noise_variance(ratios[(len(ratios) - 1) // 2])
+        self._r_ref = self._w_ref * self._phi_ref * self._phi_ref / dt_s
+        self._forget_rate = dt_s / p.forgetting_time_s
+        self._r_ref_q = self._n_corr / (p.timing_prior_s * p.timing_prior_s)
+        self._dt = dt_s
+
+    def _noise_variance(self, it: float) -> float:
+        """Predicted variance of the regression's right side from sensor noise alone at ratio `it`."""
+        p = self.params
+        v = self.vehicle
+        sig_t2 = p.speed_noise_rad_s**2 / (2.0 if p.use_input_shaft_speed else 1.0)
+        sig_w2 = p.wheel_noise_rad_s**2 * self.wheels.inv_count
+        sig_th2 = sig_t2 / (it * it) + self._i_f**2 * sig_w2
+        ko = v.output_shaft_stiffness_nm_per_rad / it
+        co = v.output_shaft_damping_nm_s_per_rad / it
+        j_in = self._input_inertia(it)
+        sig_l2 = (self._j_engine * p.speed_noise_rad_s) ** 2 + j_in * j_in * sig_t2
+        sig_th_out = sig_th2 * (ko * ko * self._e_k + 2.0 * ko * co * self._e_kc + co * co * self._e_x)
+        return sig_th_out + p.torque_noise_nm**2 * self._e_x + sig_l2 * self._e_l
+
+    def _input_inertia(self, it: float) -> float:
+        """Inertia turning at ω_t when locked: disc side of J_e, J_m and the gear set referred in, kg·m²."""
+        p = self.params
+        jg = p.gearset_inertia_kg_m2 / (it * it)
+        return p.clutch_side_engine_inertia_kg_m2 + self.vehicle.motor_inertia_kg_m2 + jg
+
+    def _start_stretch(self, m: Measurement, gear: int, it: float) -> None:
+        """Zero the filters and the stretch's sums; gear-dependent coefficients and weight."""
+        p = self.params
+        v = self.vehicle
+        n = self._n
+        s = self._s
+        for i in range(n * _BANKS):
+            s[i] = 0.0
+        ko = v.output_shaft_stiffness_nm_per_rad / it
+        co = v.output_shaft_damping_nm_s_per_rad / it
+        for i in range(n):
+            self._cth[i] = ko * self._sk_cqm[i] + co * self._cx[i]
+        eta = p.mesh_efficiencies[gear - 1] if p.mesh_efficiencies else 1.0
+        self._k_pos = 2.0 - eta
+        self._k_neg = eta
+        self._kappa = self._k_pos
+        self._kzeta = v.output_shaft_stiffness_nm_per_rad / (it * it) if self._timing else 0.0
+        self._gear = gear
+        self._j_input = self._input_inertia(it)
+        self._w = 1.0 / self._noise_variance(it)
+        self._x0 = m.engine_torque_nominal_nm
+        self._tm0 = m.motor_torque_nm
+        self._wt0 = self._ta(m)
+        self._l0 = self._momentum(m)
+        self._clear_stretch()
+        self._running = True
+        # first sample: trapezoid half weight (the differenced signals are zero there)
+        u_th = 0.5 * self._kappa * self._twist_rate(m, it)
+        gk = 1.0
+        for j in range(n):
+            gk *= self._gain
+            s[_BANK_TH * n + j] = u_th * gk
+            s[_BANK_STEP * n + j] = 0.5 * gk
+
+    def _clear_stretch(self) -> None:
+        self._s_pp = self._s_pq = self._s_p1 = self._s_p2 = 0.0
+        self._s_qq = self._s_q1 = self._s_q2 = 0.0
+        self._s_11 = self._s_12 = self._s_22 = 0.0
+        self._s_pz = self._s_qz = self._s_1z = self._s_2z = 0.0
+        self._steps = 0
+        self._stretch_valid = False
+        self._exc_power = 0.0
+
+    def _ta(self, m: Measurement) -> float:
+        if self.params.use_input_shaft_speed:
+            return 0.5 * (m.motor_speed_rad_s + m.input_shaft_speed_rad_s)
+        return m.motor_speed_rad_s
+
+    def _twist_rate(self, m: Measurement, it: float) -> float:
+        return self._ta(m) / it - self._i_f * self.wheels.mean(m)
+
+    def _momentum(self, m: Measurement) -> float:
+        return self._j_engine * m.engine_speed_rad_s + self._j_input * self._ta(m)
+
+    # --- Law interface ----------------------------------------------------------------------------
+
+    def _reset_learning(self) -> None:
+        r0 = self.params.prior_time_s * self._r_ref
+        self._r_pp = r0
+        self._r_pq = 0.0
+        self._r_qq = self._r_ref_q
+        self._q_p = r0 * self.c_hat
+        self._q_q = 0.0
+        self.delay_s = 0.0
+        self.residual = 1.0
+        self._m_pp, self._m_pq, self._m_qq = self._r_pp, self._r_pq, self._r_qq
+        self._update_figures()
+
+    def _restart(self) -> None:
+        """Close the current stretch: fold its information into the history."""
+        if self._running and self._stretch_valid and self._solve_stretch():
+            self._r_pp = self._m_pp
+            self._r_pq = self._m_pq
+            self._r_qq = self._m_qq
+            self._q_p = self._rhs_p
+            self._q_q = self._rhs_q
+        self._running = False
+        self._gear = 0
+        self._clear_stretch()
+
+    def step(self, m: Measurement, dt_s: float, enabled: bool) -> None:
+        check_dt(dt_s)
+        if not enabled:
+            if self._running:
+                self._restart()
+            self._hold()
+            return
+        gear = m.gear
+        it = self.vehicle.gear_ratio(gear)
+        if dt_s != self._dt:
+            self._restart()
+            self._setup_period(dt_s)
+        if not self._running or gear != self._gear:
+            if self._running:
+                self._restart()
+            self.excitation = 0.0
+            self._mark(False)
+            if it != 0.0:
+                self._start_stretch(m, gear, it)
+            return
+        n = self._n
+        s = self._s
+        x = m.engine_torque_nominal_nm
+        tm = m.motor_torque_nm
+        t_in = self.c_hat * x + tm
+        if t_in > _SIGN_HYSTERESIS_NM:
+            self._kappa = self._k_pos
+        elif t_in < -_SIGN_HYSTERESIS_NM:
+            self._kappa = self._k_neg
+        wt = self._ta(m)
+        # six banks, each a cascade of n sections y <- r y + (1-r) y_prev (exact sampled kernels)
+        r = self._pole
+        g = self._gain
+        n1 = _BANK_TM * n
+        n2 = _BANK_TH * n
+        n3 = _BANK_L * n
+        n4 = _BANK_WT * n
+        n5 = _BANK_STEP * n
+        u0 = x - self._x0
+        u1 = tm - self._tm0
+        u2 = self._kappa * (wt / it - self._i_f * self.wheels.mean(m))
+        u3 = self._j_engine * m.engine_speed_rad_s + self._j_input * wt - self._l0
+        u4 = wt - self._wt0
+        u5 = 1.0
+        for j in range(n):
+            u0 = r * s[j] + g * u0  # _BANK_X = 0
+            s[j] = u0
+            u1 = r * s[n1 + j] + g * u1
+            s[n1 + j] = u1
+            u2 = r * s[n2 + j] + g * u2
+            s[n2 + j] = u2
+            u3 = r * s[n3 + j] + g * u3
+            s[n3 + j] = u3
+            u4 = r * s[n4 + j] + g * u4
+            s[n4 + j] = u4
+            u5 = r * s[n5 + j] + g * u5
+            s[n5 + j] = u5
+        # filtered regressor φ, right side z, timing regressor ζ, the two transient shapes
+        cx = self._cx
+        cxt = self._cxt
+        cl = self._cl
+        cth = self._cth
+        phi = z = zeta = g1 = g2 = 0.0
+        for i in range(n):
+            ci = cx[i]
+            ct = cxt[i]
+            phi += ct * s[i]
+            z += cth[i] * s[n2 + i] + cl[i] * s[n3 + i] - ct * s[n1 + i]
+            zeta += ci * s[n4 + i]
+            g1 += ci * s[n5 + i]
+            g2 += cl[i] * s[n5 + i]
+        zeta *= self._kzeta
+        self._steps += 1
+        # excitation figure from the regressor's power
+        self._exc_power += (phi * phi - self._exc_power) * self._exc_alpha
+        ex = math.sqrt(self._exc_power) / self._phi_ref
+        self.excitation = ex if ex < 1.0 else 1.0
+        if self.excitation < self.excitation_threshold:
+            self._mark(False)
+            return
+        # weighted, forgetting sums of the stretch's normal equations (C, δ, β1, β2)
+        lam = 1.0 - self._forget_rate
+        w = self._w
+        wp = w * phi
+        wq = w * zeta
+        w1 = w * g1
+        self._s_pp = lam * self._s_pp + wp * phi
+        self._s_pq = lam * self._s_pq + wp * zeta
+        self._s_p1 = lam * self._s_p1 + wp * g1
+        self._s_p2 = lam * self._s_p2 + wp * g2
+        self._s_qq = lam * self._s_qq + wq * zeta
+        self._s_q1 = lam * self._s_q1 + wq * g1
+        self._s_q2 = lam * self._s_q2 + wq * g2
+        self._s_11 = lam * self._s_11 + w1 * g1
+        self._s_12 = lam * self._s_12 + w1 * g2
+        self._s_22 = lam * self._s_22 + w * g2 * g2
+        self._s_pz = lam * self._s_pz + wp * z
+        self._s_qz = lam * self._s_qz + wq * z
+        self._s_1z = lam * self._s_1z + w1 * z
+        self._s_2z = lam * self._s_2z + w * g2 * z
+        self._r_pp *= lam
+        self._r_pq *= lam
+        self._r_qq *= lam
+        self._q_p *= lam
+        self._q_q *= lam
+        if self._steps < self._min_steps or not self._solve_stretch():
+            self._mark(False)
+            return
+        self._stretch_valid = True
+        mpp = self._m_pp
+        mpq = self._m_pq
+        mqq = self._m_qq
+        det = mpp * mqq - mpq * mpq
+        c_new = (self._rhs_p * mqq - self._rhs_q * mpq) / det
+        d_new = (self._rhs_q * mpp - self._rhs_p * mpq) / det
+        # residual with the current estimates, transients included (for the uncertainty figure)
+        g11 = self._s_11
+        g12 = self._s_12
+        g22 = self._s_22
+        det_g = g11 * g22 - g12 * g12
+        v1 = self._s_1z - self._s_p1 * c_new - self._s_q1 * d_new
+        v2 = self._s_2z - self._s_p2 * c_new - self._s_q2 * d_new
+        e = z - c_new * phi - d_new * zeta - ((g22 * v1 - g12 * v2) * g1 + (g11 * v2 - g12 * v1) * g2) / det_g
+        self.residual += (w * e * e - self.residual) * self._res_alpha
+        self.delay_s = d_new
+        self.c_hat = self._project(c_new)
+        self._update_figures()
+        self._mark(True)
+
+    def _solve_stretch(self) -> bool:
+        """History plus the stretch with its two transients eliminated (Schur complement of their
+        2x2 block): the information matrix `_m_*` and right side `_rhs_*` of (C, δ).
+
+        False while the transients' block is singular (at the very start of a stretch).
+        """
+        g11 = self._s_11
+        g12 = self._s_12
+        g22 = self._s_22
+        det = g11 * g22 - g12 * g12
+        if not det > 1e-9 * g11 * g22:
+            return False
+        p1 = self._s_p1
+        p2 = self._s_p2
+        q1 = self._s_q1
+        q2 = self._s_q2
+        z1 = self._s_1z
+        z2 = self._s_2z
+        a_pp = self._s_pp - (p1 * p1 * g22 - 2.0 * p1 * p2 * g12 + p2 * p2 * g11) / det
+        a_pq = self._s_pq - (p1 * q1 * g22 - (p1 * q2 + p2 * q1) * g12 + p2 * q2 * g11) / det
+        a_qq = self._s_qq - (q1 * q1 * g22 - 2.0 * q1 * q2 * g12 + q2 * q2 * g11) / det
+        if not (a_pp >= 0.0 and a_qq >= 0.0):
+            return False
+        self._m_pp = self._r_pp + a_pp
+        self._m_pq = self._r_pq + a_pq
+        self._m_qq = self._r_qq + a_qq
+        if not self._m_pp * self._m_qq - self._m_pq * self._m_pq > 0.0:
+            return False
+        self._rhs_p = (
+            self._q_p + self._s_pz - (p1 * z1 * g22 - (p1 * z2 + p2 * z1) * g12 + p2 * z2 * g11) / det
+        )
+        self._rhs_q = (
+            self._q_q + self._s_qz - (q1 * z1 * g22 - (q1 * z2 + q2 * z1) * g12 + q2 * z2 * g11) / det
+        )
+        return True
+
+    def _update_figures(self) -> None:
+        mpp = self._m_pp
+        mqq = self._m_qq
+        det = mpp * mqq - self._m_pq * self._m_pq
+        self.information = mpp / self._r_ref
+        res = self.residual if self.residual > 1.0 else 1.0
+        self.uncertainty = math.sqrt(self._n_corr * res * mqq / det) if det > 0.0 else math.inf
+        self.converged = self.uncertainty < self.converged_uncertainty
+
+    def export_state(self) -> list[float]:
+        if not (self._running and self._stretch_valid and self._solve_stretch()):
+            self._m_pp, self._m_pq, self._m_qq = self._r_pp, self._r_pq, self._r_qq
+        rq = self._r_ref_q
+        rp = self._r_ref
+        return [
+            self.c_hat,
+            self.delay_s,
+            self._m_pp / rp,
+            self._m_pq / math.sqrt(rp * rq),
+            self._m_qq / rq,
+            self.residual,
+            float(self.adapt_periods),
+        ]
+
+    def import_state(self, values: Sequence[float]) -> None:
+        c, delay, ipp, ipq, iqq, residual, periods = self._checked_values(values)
+        if not (ipp > 0.0 and iqq > 0.0 and ipp * iqq - ipq * ipq > 0.0):
+            raise ValueError("filtered_rls state: the information matrix must be positive definite")
+        if not abs(delay) <= 0.1:
+            raise ValueError("filtered_rls state: delay must lie within ±0.1 s")
+        if not residual > 0.0:
+            raise ValueError("filtered_rls state: residual power must be positive")
+        if not (periods >= 0.0 and periods == int(periods)):
+            raise ValueError("filtered_rls state: adapt_periods must be a whole number, not negative")
+        self._running = False
+        self._gear = 0
+        self._clear_stretch()
+        rq = self._r_ref_q
+        rp = self._r_ref
+        self._r_pp = ipp * rp
+        self._r_pq = ipq * math.sqrt(rp * rq)
+        self._r_qq = iqq * rq
+        self._q_p = self._r_pp * c + self._r_pq * delay
+        self._q_q = self._r_pq * c + self._r_qq * delay
+        self.c_hat = c
+        self.delay_s = delay
+        self.adapt_periods = int(periods)
+        self.residual = residual
+        self.converged = False
+        self._m_pp, self._m_pq, self._m_qq = self._r_pp, self._r_pq, self._r_qq
+        self._update_figures()

@@ -1,0 +1,192 @@
+"""The adaptive laws and their parameters: registry, validation, the paper's equations, the kernels."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from firmware_py.laws import (
+    DEFAULT_LAW,
+    LAW_PARAMS,
+    LAWS,
+    PAPER_LAW,
+    EstimatorParams,
+    FilteredRlsLaw,
+    FilteredRlsParams,
+    Law,
+    PaperLaw,
+    PaperParams,
+    make_law,
+)
+from firmware_py.laws.filtered_rls import kernel_coefficients
+from firmware_py.measurement import CLUTCH_LOCKED, Measurement
+from firmware_py.vehicle import VehicleParams
+
+VEHICLE = VehicleParams()
+
+
+def test_registry() -> None:
+    assert set(LAWS) == set(LAW_PARAMS) == {PAPER_LAW, DEFAULT_LAW}
+    assert EstimatorParams().law == DEFAULT_LAW
+    for name in LAWS:
+        law = make_law(name, VEHICLE)
+        assert isinstance(law, Law) and law.name == name
+        assert law.c_hat == EstimatorParams().c0
+        assert len(law.export_state()) == law.STATE_SIZE
+    assert isinstance(make_law(PAPER_LAW, VEHICLE, PaperParams(period_s=2.0)), PaperLaw)
+    with pytest.raises(KeyError):
+        make_law("nope", VEHICLE)
+    with pytest.raises(TypeError, match="PaperParams"):
+        make_law(PAPER_LAW, VEHICLE, FilteredRlsParams())
+
+
+def test_params_are_flat_and_frozen() -> None:
+    allowed = (float, int, bool, str, tuple)
+    for cls in (EstimatorParams, *LAW_PARAMS.values()):
+        obj = cls()
+        for name in cls.__dataclass_fields__:
+            assert isinstance(getattr(obj, name), allowed), (cls.__name__, name)
+        with pytest.raises(AttributeError):
+            obj.__setattr__(next(iter(cls.__dataclass_fields__)), 0)
+
+
+@pytest.mark.parametrize(
+    ("cls", "kwargs", "field"),
+    [
+        (EstimatorParams, {"c0": 2.0}, "c0"),
+        (EstimatorParams, {"c_min": 1.2, "c_max": 1.1, "c0": 1.15}, "c_min"),
+        (EstimatorParams, {"c_min": -0.1}, "c_min"),
+        (EstimatorParams, {"lock_detection": "maybe"}, "lock_detection"),
+        (EstimatorParams, {"excitation_threshold": 1.5}, "excitation_threshold"),
+        (EstimatorParams, {"min_lock_time_s": -1.0}, "min_lock_time_s"),
+        (EstimatorParams, {"sync_tolerance_rad_s": 0.0}, "sync_tolerance_rad_s"),
+        (EstimatorParams, {"converged_uncertainty": 0.0}, "converged_uncertainty"),
+        (EstimatorParams, {"law": ""}, "law"),
+        (PaperParams, {"gamma_per_nm2_s": 0.0}, "gamma_per_nm2_s"),
+        (PaperParams, {"period_s": -1.0}, "period_s"),
+        (FilteredRlsParams, {"bandwidth_hz": 50.0}, "bandwidth_hz"),
+        (FilteredRlsParams, {"derivative_order": 3}, "derivative_order"),
+        (FilteredRlsParams, {"filter_order": 5}, "filter_order"),
+        (FilteredRlsParams, {"forgetting_time_s": 0.0}, "forgetting_time_s"),
+        (FilteredRlsParams, {"mesh_efficiencies": (0.98, 1.2)}, "mesh_efficiencies"),
+        (FilteredRlsParams, {"wheel_noise_rad_s": -1.0}, "wheel_noise_rad_s"),
+        (FilteredRlsParams, {"gearset_inertia_kg_m2": math.nan}, "gearset_inertia_kg_m2"),
+    ],
+)
+def test_params_reject_nonsense_naming_the_field(cls: type, kwargs: dict[str, object], field: str) -> None:
+    with pytest.raises(ValueError, match=f"^{field}:"):
+        cls(**kwargs)
+
+
+def test_law_checks_against_the_vehicle() -> None:
+    with pytest.raises(ValueError, match="clutch_side_engine_inertia_kg_m2"):
+        FilteredRlsLaw(VEHICLE, FilteredRlsParams(clutch_side_engine_inertia_kg_m2=1.0))
+    with pytest.raises(ValueError, match="mesh_efficiencies"):
+        FilteredRlsLaw(VEHICLE, FilteredRlsParams(mesh_efficiencies=(0.98, 0.98)))
+
+
+@pytest.mark.parametrize(("n", "q"), [(7, 0), (7, 1), (7, 2), (7, 3), (9, 2)])
+def test_kernel_coefficients_are_the_derivatives(n: int, q: int) -> None:
+    """Σ c⁽ᵠ⁾_m b_m is the q-th derivative of ψ = a b_(n-1) (divided by a^(q+1)); checked numerically."""
+    a = 7.0
+
+    def kernel(tau: float, coefficients: list[float]) -> float:
+        return sum(
+            c * (a * tau) ** m / math.factorial(m) * math.exp(-a * tau) for m, c in enumerate(coefficients)
+        )
+
+    lower = kernel_coefficients(n, q)
+    higher = kernel_coefficients(n, q + 1)
+    h = 1e-5
+    for tau in (0.05, 0.3, 0.9, 1.7):
+        numeric = (kernel(tau + h, lower) - kernel(tau - h, lower)) / (2 * h) * a**q
+        assert numeric == pytest.approx(kernel(tau, higher) * a ** (q + 1), rel=1e-6, abs=1e-9)
+    # the kernels used vanish at τ = 0 (no weight on the newest sample's trapezoid end)
+    assert kernel_coefficients(n, q)[0] == 0.0
+
+
+def locked_measurement(x: float, tm: float, wm: float, ww: float) -> Measurement:
+    m = Measurement()
+    m.engine_speed_rad_s = wm
+    m.motor_speed_rad_s = wm
+    m.input_shaft_speed_rad_s = wm
+    m.engine_torque_nominal_nm = x
+    m.motor_torque_nm = tm
+    m.engine_running = 1
+    m.gear = 3
+    m.gearbox_clutch_engaged = 1
+    m.engine_clutch_state = CLUTCH_LOCKED
+    m.wheel_speed_fl_rad_s = m.wheel_speed_fr_rad_s = m.wheel_speed_rl_rad_s = m.wheel_speed_rr_rad_s = ww
+    return m
+
+
+def test_paper_law_is_eq_10_on_the_variations_of_eq_6() -> None:
+    """Three samples by hand: reference at the 2nd, one gradient step at the 3rd."""
+    p = PaperParams(gamma_per_nm2_s=1e-3, gain_guard=False)
+    law = PaperLaw(VEHICLE, p, EstimatorParams(law=PAPER_LAW, excitation_threshold=0.0))
+    it, i_f, ko = 1.8, VEHICLE.final_drive_ratio, VEHICLE.output_shaft_stiffness_nm_per_rad
+    je, jm = VEHICLE.engine_inertia_kg_m2, VEHICLE.motor_inertia_kg_m2
+    dt = 0.01
+    samples = [(50.0, 5.0, 200.0, 34.7), (52.0, 4.0, 200.4, 34.76), (60.0, 1.0, 200.9, 34.83)]
+    for x, tm, wm, ww in samples:
+        law.step(locked_measurement(x, tm, wm, ww), dt, True)
+    (_, _, w1, _), (x2, tm2, w2, ww2), (x3, tm3, w3, ww3) = samples
+    acc2 = (w2 - w1) / dt
+    acc3 = (w3 - w2) / dt
+    thd2 = w2 / it - i_f * ww2
+    thd3 = w3 / it - i_f * ww3
+    d_to = ko * 0.5 * (thd2 + thd3) * dt
+    d_net = d_to / it - (tm3 - tm2) + (je + jm) * (acc3 - acc2)
+    dx = x3 - x2
+    expected = 1.0 + 1e-3 * dt * (d_net - 1.0 * dx) * dx
+    assert law.c_hat == pytest.approx(min(max(expected, 0.5), 1.5), rel=1e-12)
+    assert law.updated and law.adapt_periods == 1
+
+
+def test_paper_law_gain_guard_keeps_the_discrete_law_stable() -> None:
+    """γ·T_s·(ΔT')² far above 2 would make Ĉ oscillate and diverge; the guard caps it at 1."""
+    p = PaperParams(gamma_per_nm2_s=1.0, gain_guard=True)
+    law = PaperLaw(VEHICLE, p, EstimatorParams(law=PAPER_LAW))
+    ww = 34.7
+    wm = ww * 3.2 * 1.8
+    law.step(locked_measurement(50.0, 0.0, wm, ww), 0.01, True)
+    law.step(locked_measurement(50.0, 0.0, wm, ww), 0.01, True)
+    law.step(locked_measurement(150.0, 0.0, wm, ww), 0.01, True)
+    # ΔT_net = 0 (no motion): the guarded step lands exactly on ε = 0, i.e. Ĉ = 0 -> projected to c_min
+    assert law.c_hat == 0.5
+
+
+def test_paper_law_renews_its_reference_every_period() -> None:
+    p = PaperParams(period_s=0.5)
+    law = PaperLaw(VEHICLE, p, EstimatorParams(law=PAPER_LAW, converged_uncertainty=0.01))
+    ww = 34.7
+    wm = ww * 3.2 * 1.8
+    for k in range(200):
+        law.step(locked_measurement(50.0 + 10.0 * math.sin(k * 0.1), 0.0, wm, ww), 0.01, True)
+    assert law.adapt_periods == 1  # one enabled stretch, several reference periods
+    law.step(locked_measurement(50.0, 0.0, wm, ww), 0.01, False)
+    assert not law.updated and law.excitation == 0.0
+    for k in range(5):
+        law.step(locked_measurement(50.0 + k, 0.0, wm, ww), 0.01, True)
+    assert law.adapt_periods == 2
+
+
+@pytest.mark.parametrize("name", [PAPER_LAW, DEFAULT_LAW])
+def test_disabled_step_holds_exactly(name: str) -> None:
+    law = make_law(name, VEHICLE)
+    law.c_hat = 0.8765432101234567
+    m = locked_measurement(80.0, 3.0, 200.0, 34.7)
+    for _ in range(50):
+        law.step(m, 0.01, False)
+        assert law.c_hat == 0.8765432101234567 and not law.updated
+
+
+@pytest.mark.parametrize("name", [PAPER_LAW, DEFAULT_LAW])
+def test_reset_validates_c0(name: str) -> None:
+    law = make_law(name, VEHICLE)
+    law.reset(1.2)
+    assert law.c_hat == 1.2 and law.adapt_periods == 0
+    for bad in (0.1, 3.0, math.nan):
+        with pytest.raises(ValueError, match="c0"):
+            law.reset(bad)
