@@ -9,8 +9,9 @@ Method (printed with the results):
 - replay: the compensator loop (`replay_frames`: codec with validity checks, one estimator
   step per 10 ms, output frames encoded) over the same frames; replay/floor is the ratio of
   the two rates;
-- step time: `CompensatorLoop.step` (estimator, timeouts, encoding; decoding excluded) and
-  `Estimator.step` alone, timed one by one with `perf_counter_ns` over the first 60,000 periods;
+- step time: `CompensatorLoop.step` (estimator, timeouts, encoding; decoding excluded), timed one
+  by one with `perf_counter_ns` over the long log's first 60,000 periods, and `Estimator.step`
+  alone over the paper's scenario (where it adapts most of the time);
 - allocation: `tools.bench.alloc.AllocationProbe` over 30,000 steady periods of decode + step.
 Everything runs in one process on one core; the machine's load average is recorded.
 """
@@ -31,6 +32,7 @@ from firmware_py.loop import CompensatorLoop, NullSink, replay_frames
 from firmware_py.wiring import build_compensator
 
 from .alloc import AllocationProbe, decode_and_step
+from .cases import Case, simulate
 from .machine import machine_info
 
 LONG_LOG_S = 3600.0
@@ -114,13 +116,22 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
     timed.loop.attach_timer(60_000)
     replay_frames(timed.loop, frames[: 60_000 * 6 + 6])
     step_median, step_p99 = _percentiles(timed.loop.step_ns)
-    est = timed.estimator
-    m = timed.codec.measurement
-    est_ns = []
-    for _ in range(20_000):
+    # The estimator alone, on the paper's scenario (mostly adapting, unlike a drive cycle's EV
+    # stretches): frames decoded and timeouts checked untimed, then `Estimator.step` timed.
+    paper = simulate(Case("paper", 0.77, 1.0, 1))
+    est_comp = build_compensator(config, NullSink())
+    codec, est = est_comp.codec, est_comp.estimator
+    est_ns: list[int] = []
+    periods_paper = [paper.frames[i : i + 6] for i in range(0, len(paper.frames), 6)]
+    for period in periods_paper:
+        for t_s, key, data in period:
+            codec.decode(key, data, t_s)
+        t_step = period[-1][0] + 0.001
+        codec.check_timeouts(t_step)
         t0 = time.perf_counter_ns()
-        est.step(m, 0.01, True, True, True)
+        est.step(codec.measurement, 0.01, codec.all_valid, codec.all_fresh, True)
         est_ns.append(time.perf_counter_ns() - t0)
+    est_adapting = est.adapting_steps / max(1, len(periods_paper))
     est_median, est_p99 = _percentiles(est_ns)
 
     # Allocation over decode + step, phase-aligned on 6,000 periods of the log.
@@ -148,6 +159,7 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
         "step_us_p99": step_p99,
         "estimator_step_us_median": est_median,
         "estimator_step_us_p99": est_p99,
+        "estimator_step_adapting_share": est_adapting,
         "alloc_growth_bytes": max(0, current1 - current0),
         "alloc_peak_growth_bytes": max(0, peak1 - peak0),
         "gc_collections": len(probe.collections),
@@ -175,7 +187,8 @@ def report(r: dict[str, Any]) -> str:
             f"| candump parsing | {r['log_parse_frames_per_s']:,.0f} frames/s |",
             f"| loop step (decode excluded), median / p99 | {r['step_us_median']:.1f} / "
             f"{r['step_us_p99']:.1f} µs |",
-            f"| estimator step alone, median / p99 | {r['estimator_step_us_median']:.1f} / "
+            f"| estimator step alone (paper scenario, {100 * r['estimator_step_adapting_share']:.0f} % "
+            f"of steps adapting), median / p99 | {r['estimator_step_us_median']:.1f} / "
             f"{r['estimator_step_us_p99']:.1f} µs |",
             f"| steady-state allocation (30,000 periods) | {r['alloc_growth_bytes']} B current, "
             f"{r['alloc_peak_growth_bytes']} B peak growth, {r['gc_collections']} collections |",
