@@ -25,6 +25,7 @@ import logging
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -42,6 +43,8 @@ from .wiring import Compensator, build_compensator
 
 log = logging.getLogger("torquecomp")
 
+#: GIL switch interval while the daemon runs, s (CPython's default is 0.005).
+SWITCH_INTERVAL_S = 0.0005
 #: Send back-off after a failed transmission, s: first and longest wait.
 BACKOFF_MIN_S = 0.01
 BACKOFF_MAX_S = 1.0
@@ -414,6 +417,9 @@ class Daemon:
 
     def run(self, duration_s: float = math.inf) -> int:
         """Run until stopped (or for `duration_s`); returns the exit status."""
+        # The loop shares the interpreter with the reader (and, on a bench, the simulator): with
+        # CPython's default 5 ms GIL switch interval a step could wait half a period for the lock.
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.restore()
         if self.persist:
             self.saver = StateSaver(self.config.persistence.path)
