@@ -1,0 +1,95 @@
+"""The benches' interfaces: JSON keys, a short HIL run, the README report (numbers are the benches' job)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tests.conftest import ROOT
+
+
+def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "firmware_py.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def accuracy(tmp_path_factory) -> dict:
+    path = tmp_path_factory.mktemp("bench") / "accuracy.json"
+    result = cli("bench", "accuracy", "--quick", "--jobs", "1", "--json", str(path))
+    assert result.returncode == 0, result.stderr
+    return json.loads(path.read_text())
+
+
+def test_accuracy_json_has_the_named_keys(accuracy) -> None:
+    cases = accuracy["cases"]
+    assert len(cases) == 3 * 2 * 2  # three paper cases x two tiers x two laws
+    for case in cases:
+        for key in ("scenario", "tier", "law", "c_true", "c0", "seed", "c_final", "abs_error"):
+            assert key in case
+        assert case["scenario"] == "paper" and case["tier"] in ("ideal", "production")
+        assert case["law"] in ("paper", "filtered_rls")
+    assert {(c["c_true"], c["c0"]) for c in cases} == {(1.0, 0.77), (0.77, 1.0), (1.2, 1.0)}
+
+
+def test_default_law_beats_the_paper_on_ideal_sensors(accuracy) -> None:
+    ideal = {(c["law"], c["c_true"]): c["abs_error"] for c in accuracy["cases"] if c["tier"] == "ideal"}
+    for c_true in (1.0, 0.77, 1.2):
+        assert ideal[("filtered_rls", c_true)] <= 0.002
+        assert ideal[("filtered_rls", c_true)] < ideal[("paper", c_true)]
+    assert accuracy["verdict"]["filtered_rls"]["met"]["ideal_paper_max"] is True
+
+
+def test_short_hil_run_on_the_virtual_bus(tmp_path) -> None:
+    path = tmp_path / "hil.json"
+    result = cli(
+        "bench",
+        "hil",
+        "--quiet",
+        "--duration",
+        "6",
+        "--channel",
+        f"tc-bench-{id(path)}",
+        "--json",
+        str(path),
+        "--out",
+        str(tmp_path / "out"),
+    )
+    assert result.returncode == 0, result.stderr
+    r = json.loads(path.read_text())
+    for key in (
+        "c_true",
+        "c_hat_final",
+        "latency_ms_p50",
+        "latency_ms_p99",
+        "jitter_ms_p50",
+        "jitter_ms_p99",
+        "overruns",
+        "dropped_mapped_frames",
+    ):
+        assert key in r
+    assert r["mapped_frames_sent"] == 6 * 600 and r["dropped_mapped_frames"] == 0
+    assert (tmp_path / "out" / "trajectory.csv").exists() and (tmp_path / "out" / "truth.csv").exists()
+
+
+def test_report_fills_the_marked_section(tmp_path, accuracy) -> None:
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "accuracy.json").write_text(json.dumps(accuracy))
+    readme = tmp_path / "README.md"
+    readme.write_text("# x\n\n## Results\n\n<!-- results:begin -->\nold\n<!-- results:end -->\ntail\n")
+    result = cli("bench", "report", "--results", str(results), "--readme", str(readme))
+    assert result.returncode == 0, result.stderr
+    text = readme.read_text()
+    assert "old" not in text and "### Accuracy" in text and text.endswith("<!-- results:end -->\ntail\n")
+    readme.write_text("no markers\n")
+    result = cli("bench", "report", "--results", str(results), "--readme", str(readme))
+    assert result.returncode == 2 and "markers" in result.stderr
