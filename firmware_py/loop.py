@@ -82,6 +82,12 @@ class CompensatorLoop:
         self.tx = codec.tx
         self.tx_every = tuple(max(1, round(tx.cycle_s / period_s)) for tx in codec.tx)
         self._tx_range = range(len(self.tx))
+        diagnostic = {"rejected_frames", "timeout_events", "overruns", "adapt_periods"}
+        carrying = [
+            n for tx, n in zip(self.tx, self.tx_every, strict=True) if diagnostic & {f[0] for f in tx.fields}
+        ]
+        # Fresh on every step where any of them is due: the gcd of their cadences.
+        self._diag_every = math.gcd(*carrying) if carrying else 1
         self.steps = 0
         self.overruns = 0
         self.send_failures = 0
@@ -110,11 +116,12 @@ class CompensatorLoop:
         out.state = est.state
         out.reason = est.reason
         out.excitation = est.excitation
-        out.rejected_frames = codec.rejected_total()
-        out.timeout_events = codec.timeout_events
-        out.overruns = self.overruns
-        out.adapt_periods = est.adapt_periods
         steps = self.steps
+        if steps % self._diag_every == 0:  # the diagnostic counters only when a frame carries them
+            out.rejected_frames = codec.rejected_total()
+            out.timeout_events = codec.timeout_events
+            out.overruns = self.overruns
+            out.adapt_periods = est.adapt_periods
         sent_ok = True
         for i in self._tx_range:
             if steps % self.tx_every[i] == 0:

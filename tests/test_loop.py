@@ -208,3 +208,27 @@ def test_decoding_and_stepping_allocate_nothing(shipped_config, paper_log) -> No
     assert probe.collections == []
     assert current1 <= current0, (current0, current1)
     assert peak1 <= peak0, (peak0, peak1)
+
+
+class ListSink:
+    def __init__(self) -> None:
+        self.frames: list[tuple[int, bytes, float]] = []
+
+    def send(self, arbitration_id: int, is_extended: bool, data: bytearray, t_s: float) -> bool:
+        self.frames.append((arbitration_id, bytes(data), t_s))
+        return True
+
+
+def test_diagnostic_frame_carries_current_counts(shipped_config, build_frame) -> None:
+    sink = ListSink()
+    comp = build_compensator(shipped_config, sink)
+    key, data = build_frame("MOT_1", {"MotSpeed": 100.0}, 0, corrupt=True)
+    for k in range(25):
+        if k in (3, 12, 13):
+            comp.codec.decode(key, data, 0.01 * k)  # three checksum rejections
+        comp.loop.step(0.01 * (k + 1))
+    db = comp.codec.dbc
+    diag = [(t, db.decode_message(i, d)["RejectedFrames"]) for i, d, t in sink.frames if i == 0x301]
+    assert [round(t, 2) for t, _ in diag] == [0.01, 0.11, 0.21]
+    assert [n for _, n in diag] == [0, 1, 3]
+    assert sum(1 for i, _, _ in sink.frames if i == 0x300) == 25
