@@ -7,6 +7,8 @@
 #    (read-only; a tmpfs overlay on top makes it look writable, writes are lost at power-off)
 # 3. mount proc, sys, dev, dev/pts, dev/shm, tmp, run inside it and bind the export at its host path
 # 4. chroot into it and run the host's tools/vm/guest-stage2.sh, which runs the command
+#    (INIT=systemd in job.conf: exec the host's systemd as PID 1 in it instead, whose only job is a
+#    oneshot unit running stage 2 on the console and then powering off)
 # 5. power off (QEMU runs with -no-reboot; panic=-1 turns a dying init into an exit too)
 set -u
 PATH=/bin
@@ -47,7 +49,8 @@ mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000 vmout /out || die "can
 [ -r /out/job.conf ] || die "no job.conf in the export"
 # shellcheck source=/dev/null
 . /out/job.conf
-# job.conf sets: OUT_PATH (host path of the export), STAGE2 (host path of guest-stage2.sh), OVERLAY (1|0)
+# job.conf sets: OUT_PATH (host path of the export), STAGE2 (host path of guest-stage2.sh), OVERLAY (1|0),
+# INIT (stage2|systemd)
 
 mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000,ro,cache=loose hostroot /lower \
     || die "cannot mount the 9p host root"
@@ -69,12 +72,66 @@ mount -t devtmpfs devtmpfs "$root/dev" || die "mount devtmpfs"
 mkdir -p "$root/dev/pts" "$root/dev/shm"
 mount -t devpts -o newinstance,ptmxmode=0666 devpts "$root/dev/pts" || die "mount devpts"
 mount -t tmpfs -o mode=1777 tmpfs "$root/dev/shm" || die "mount /dev/shm"
+# A checkout under /tmp (CI may clone there) must stay visible under the guest's own /tmp tmpfs:
+# set its top directory aside, mount the tmpfs, move it back.
+keep=""
+case "$STAGE2" in /tmp/?*/*)
+    keep=$(echo "$STAGE2" | cut -d/ -f1-3)
+    mkdir -p /keep && mount -o bind "$root$keep" /keep || die "cannot keep $keep" ;;
+esac
 mount -t tmpfs -o mode=1777 tmpfs "$root/tmp" || die "mount /tmp"
+if [ -n "$keep" ]; then
+    mkdir -p "$root$keep" && mount -o move /keep "$root$keep" || die "cannot restore $keep"
+fi
 mount -t tmpfs -o mode=0755 tmpfs "$root/run" || die "mount /run"
 mkdir -p "$root/run/lock" "$root/run/shm"
 [ -d "$root/var/tmp" ] && mount -t tmpfs -o mode=1777 tmpfs "$root/var/tmp"
 mkdir -p "$root$OUT_PATH" 2>/dev/null
 mount --bind /out "$root$OUT_PATH" || die "cannot bind the export at $OUT_PATH"
+
+if [ "${INIT:-stage2}" = systemd ]; then
+    [ "$root" = /newroot ] || die "INIT=systemd needs the writable overlay over the host root"
+    units="$root/etc/systemd/system"
+    mkdir -p "$units"
+    cat >"$units/tqvm.target" <<EOF
+[Unit]
+Description=vcan-vm: run the job, then power off
+Requires=tqvm-job.service
+After=tqvm-job.service
+AllowIsolate=yes
+EOF
+    # the job needs journald and udev (device units such as sys-subsystem-net-devices-vcan0.device),
+    # not the host's multi-user.target
+    cat >"$units/tqvm-job.service" <<EOF
+[Unit]
+Description=vcan-vm job (guest-stage2.sh)
+Wants=systemd-journald.service systemd-udevd.service systemd-udev-trigger.service
+After=systemd-journald.service systemd-udevd.service systemd-udev-trigger.service
+DefaultDependencies=no
+SuccessAction=poweroff-force
+FailureAction=poweroff-force
+
+[Service]
+Type=oneshot
+ExecStart=/bin/sh $STAGE2 $OUT_PATH
+StandardInput=null
+StandardOutput=tty
+StandardError=inherit
+TTYPath=/dev/console
+TimeoutStartSec=infinity
+EOF
+    # units of the host that would wait for a terminal or a network the guest does not have
+    for unit in systemd-firstboot.service systemd-timesyncd.service systemd-pstore.service \
+        getty@tty1.service serial-getty@ttyS0.service; do
+        ln -sf /dev/null "$units/$unit"
+    done
+    # a host that is itself a container marks its root so (/.dockerenv, /run/.containerenv): the guest is
+    # a machine, and systemd must run udev and device units, which it skips in a container
+    rm -f "$root/.dockerenv" "$root/.containerenv"
+    [ -x "$root/lib/systemd/systemd" ] || die "no /lib/systemd/systemd in the host root"
+    trace "mounts done, exec systemd"
+    exec chroot "$root" /lib/systemd/systemd --unit=tqvm.target --show-status=false
+fi
 
 trace "mounts done, chroot"
 chroot "$root" /bin/sh "$STAGE2" "$OUT_PATH"
