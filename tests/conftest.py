@@ -6,6 +6,8 @@ an oracle independent of the codec's compiled bit fields.
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,11 +18,26 @@ import pytest
 from firmware_py.codec import FrameCodec
 from firmware_py.config import Config, default_config_path, load_config
 from firmware_py.integrity import get_profile
+    pytest_collection_finish,
+    pytest_terminal_summary,
+    pytest_unconfigure,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 FILES = Path(__file__).resolve().parent / "files"
 SHIPPED_TOML = default_config_path()
 OTHER_TOML = FILES / "other_vehicle.toml"
+
+
+def run_cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    """`torquecomp ARGS...` in a subprocess from the repository root, output captured."""
+    return subprocess.run(
+        [sys.executable, "-m", "firmware_py.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=timeout,
+    )
 
 
 @pytest.fixture(scope="session")

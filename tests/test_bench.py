@@ -3,28 +3,16 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
-from tests.conftest import ROOT
-
-
-def cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "firmware_py.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=timeout,
-    )
+from tests.conftest import run_cli
 
 
 @pytest.fixture(scope="module")
 def accuracy(tmp_path_factory) -> dict:
     path = tmp_path_factory.mktemp("bench") / "accuracy.json"
-    result = cli("bench", "accuracy", "--quick", "--jobs", "1", "--json", str(path))
+    result = run_cli("bench", "accuracy", "--quick", "--jobs", "1", "--json", str(path))
     assert result.returncode == 0, result.stderr
     return json.loads(path.read_text())
 
@@ -50,7 +38,7 @@ def test_default_law_beats_the_paper_on_ideal_sensors(accuracy) -> None:
 
 def test_short_hil_run_on_the_virtual_bus(tmp_path) -> None:
     path = tmp_path / "hil.json"
-    result = cli(
+    result = run_cli(
         "bench",
         "hil",
         "--quiet",
@@ -86,10 +74,10 @@ def test_report_fills_the_marked_section(tmp_path, accuracy) -> None:
     (results / "accuracy.json").write_text(json.dumps(accuracy))
     readme = tmp_path / "README.md"
     readme.write_text("# x\n\n## Results\n\n<!-- results:begin -->\nold\n<!-- results:end -->\ntail\n")
-    result = cli("bench", "report", "--results", str(results), "--readme", str(readme))
+    result = run_cli("bench", "report", "--results", str(results), "--readme", str(readme))
     assert result.returncode == 0, result.stderr
     text = readme.read_text()
     assert "old" not in text and "### Accuracy" in text and text.endswith("<!-- results:end -->\ntail\n")
     readme.write_text("no markers\n")
-    result = cli("bench", "report", "--results", str(results), "--readme", str(readme))
+    result = run_cli("bench", "report", "--results", str(results), "--readme", str(readme))
     assert result.returncode == 2 and "markers" in result.stderr

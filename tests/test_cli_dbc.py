@@ -3,26 +3,14 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
-from tests.conftest import FILES, ROOT
+from tests.conftest import FILES, ROOT, run_cli
 
 SAMPLE = ROOT / "dbc" / "samples" / "paper_faults.log"
 
 
-def cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "firmware_py.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-    )
-
-
 def test_list_shows_every_message_and_the_mapping() -> None:
-    result = cli("dbc", "list")
+    result = run_cli("dbc", "list")
     assert result.returncode == 0, result.stderr
     for name in ("ENG_1", "ENG_2", "MOT_1", "TCU_1", "ABS_1", "HCU_1", "TQC_1", "TQC_2"):
         assert name in result.stdout
@@ -30,14 +18,14 @@ def test_list_shows_every_message_and_the_mapping() -> None:
 
 
 def test_check_the_other_vehicle() -> None:
-    result = cli("dbc", "check", "--config", str(FILES / "other_vehicle.toml"))
+    result = run_cli("dbc", "check", "--config", str(FILES / "other_vehicle.toml"))
     assert result.returncode == 0, result.stderr
     assert "5 messages read, 1 sent" in result.stdout
 
 
 def test_decode_sample_log_counts_each_injected_fault() -> None:
     """The sample was written by vcan-sim with faults (dbc/samples/README.md) and two damaged lines."""
-    result = cli("dbc", "decode", str(SAMPLE), "--json")
+    result = run_cli("dbc", "decode", str(SAMPLE), "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert report["malformed_lines"] == 2
@@ -60,8 +48,8 @@ def test_decode_sample_log_counts_each_injected_fault() -> None:
 
 
 def test_decode_table_output_and_bad_log() -> None:
-    result = cli("dbc", "decode", str(SAMPLE))
+    result = run_cli("dbc", "decode", str(SAMPLE))
     assert result.returncode == 0 and "2 malformed lines (first at line 301)" in result.stdout
-    result = cli("dbc", "decode", "/nonexistent.log")
+    result = run_cli("dbc", "decode", "/nonexistent.log")
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "no such log file" in result.stderr

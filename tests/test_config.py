@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -11,7 +9,7 @@ import pytest
 from firmware_py.codec import FrameCodec
 from firmware_py.config import load_config
 from firmware_py.errors import ConfigError
-from tests.conftest import ROOT, SHIPPED_TOML
+from tests.conftest import ROOT, SHIPPED_TOML, run_cli
 
 DBC = ROOT / "dbc" / "torquecomp_p2.dbc"
 
@@ -164,16 +162,6 @@ def test_bad_dbc_is_a_config_error(tmp_path, content: str) -> None:
     error = load_error(write_config(tmp_path, dbc=dbc))
     assert error.file == str(dbc)
     assert "does not load" in error.found or "lacks" in error.found
-
-
-def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "firmware_py.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        timeout=120,
-    )
 
 
 def test_cli_config_error_is_one_line_exit_2(tmp_path) -> None:

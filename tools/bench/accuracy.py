@@ -8,11 +8,9 @@ serves both tiers and both laws; simulations run in parallel, one per core.
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -22,7 +20,7 @@ from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.progress import Progress
 
 from .cases import Case, metrics, run_ideal, run_production, simulate
-from .machine import machine_info
+from .machine import machine_info, save_result
 
 LAWS = (PAPER_LAW, DEFAULT_LAW)
 TIERS = ("ideal", "production")
@@ -222,8 +220,5 @@ def main(config: Config, json_path: Path | None, quick: bool, jobs: int | None) 
     result = run_accuracy(config, quick=quick, jobs=jobs)
     print(table(result))
     print(f"\n{len(result['cases'])} runs in {result['wall_s']:.1f} s on {result['machine']['summary']}")
-    if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(result, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-        print(f"wrote {json_path}", file=sys.stderr)
+    save_result(json_path, result)
     return 0

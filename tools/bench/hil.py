@@ -40,7 +40,7 @@ from vcan_sim.profiles import CProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation, default_duration_s
 from vcan_sim.stream import BusConfig
 
-from .machine import machine_info
+from .machine import machine_info, save_result
 
 FLOOD_FULL_BUS = 0.98  # `flood:LOAD` as a fraction of 1 Mbit/s; 0.98 is about 7,800 frames/s in all
 
@@ -296,8 +296,5 @@ def main(config: Config, args: Any) -> int:
         verbose=not args.quiet,
     )
     print(report(result))
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-        print(f"wrote {args.json}", file=sys.stderr)
+    save_result(args.json, result)
     return 0

@@ -1,9 +1,12 @@
-"""What machine a benchmark ran on (for the Results tables)."""
+"""What machine a benchmark ran on (for the Results tables), and writing a bench's JSON result."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import sys
+from pathlib import Path
 from typing import Any
 
 
@@ -41,3 +44,12 @@ def machine_info() -> dict[str, Any]:
         f"cantools {info['cantools']}, load {info['load_average_1min']}"
     )
     return info
+
+
+def save_result(path: Path | None, result: dict[str, Any]) -> None:
+    """Write a bench's result as one JSON object (no NaN), if a path was given."""
+    if path is None:
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    print(f"wrote {path}", file=sys.stderr)

@@ -18,7 +18,6 @@ Everything runs in one process on one core; the machine's load average is record
 
 from __future__ import annotations
 
-import json
 import statistics
 import subprocess
 import sys
@@ -33,7 +32,7 @@ from firmware_py.wiring import build_compensator
 
 from .alloc import AllocationProbe, decode_and_step
 from .cases import Case, simulate
-from .machine import machine_info
+from .machine import machine_info, save_result
 
 LONG_LOG_S = 3600.0
 CACHE = Path("build") / "bench"
@@ -200,8 +199,5 @@ def main(config: Config, json_path: Path | None, duration_s: float) -> int:
     result = run_perf(config, duration_s)
     print(report(result))
     print(f"\nmeasured on {result['machine']['summary']}")
-    if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(result, indent=1, allow_nan=False) + "\n", encoding="utf-8")
-        print(f"wrote {json_path}", file=sys.stderr)
+    save_result(json_path, result)
     return 0
