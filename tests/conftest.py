@@ -18,10 +18,6 @@ import pytest
 from firmware_py.codec import FrameCodec
 from firmware_py.config import Config, default_config_path, load_config
 from firmware_py.integrity import get_profile
-    pytest_collection_finish,
-    pytest_terminal_summary,
-    pytest_unconfigure,
-)
 
 ROOT = Path(__file__).resolve().parent.parent
 FILES = Path(__file__).resolve().parent / "files"
