@@ -77,3 +77,9 @@ install:
 
 clean:
 	rm -rf $(VENV) build out .pytest_cache .mypy_cache .ruff_cache *.egg-info
+
+# Real-SocketCAN tests alone: directly where this kernel has vcan0 (or TORQUECOMP_VCAN), else in
+# QEMU guests (make test runs them too, through tests/test_vm_vcan_suite.py).
+.PHONY: test-vcan
+test-vcan: setup
+	tools/vm/test-vcan.sh

@@ -107,6 +107,9 @@ class BusLink:
         self._retry_at = 0.0
         self._tx_messages: dict[int, Any] = {}
         self.healthy = True
+        #: Start of the current receive outage (clock, s), -1 when receiving works; its error count.
+        self.outage_since_s = -1.0
+        self.outage_errors = 0
 
     # -- opening ------------------------------------------------------------------------------------
 
@@ -118,13 +121,21 @@ class BusLink:
             bus = open_bus(self.config, self.keys)
         except (self._can.CanError, OSError, ValueError) as exc:
             self.bus_errors += 1
-            log.warning(
-                "bus %s/%s cannot be opened: %s", self.config.bus.interface, self.config.bus.channel, exc
+            self.outage_errors += 1
+            first = self.outage_since_s < 0
+            if first:
+                self.outage_since_s = self.clock()
+            (log.warning if first else log.debug)(
+                "bus %s/%s cannot be opened: %s%s",
+                self.config.bus.interface,
+                self.config.bus.channel,
+                exc,
+                "; retrying with back-off" if first else "",
             )
             return False
         with self.lock:
             self.bus = bus
-        log.info(
+        (log.info if self.outage_since_s < 0 else log.debug)(
             "bus %s/%s open, kernel filters for %d IDs",
             self.config.bus.interface,
             self.config.bus.channel,
@@ -143,12 +154,16 @@ class BusLink:
                 log.info("bus %s closed", self.config.bus.channel)
                 return
             self.reopens += 1
-            log.warning("bus %s dropped (%s); reopening with back-off", self.config.bus.channel, why)
+            log.debug("bus %s dropped (%s); reopening with back-off", self.config.bus.channel, why)
 
     # -- receiving (reader thread) ------------------------------------------------------------------
 
     def reader(self, stop: threading.Event) -> None:
-        """Receive frames into the bounded queue until `stop` is set; reopen the bus on errors."""
+        """Receive frames into the bounded queue until `stop` is set; reopen the bus on errors.
+
+        An outage is one episode in the log: its first error is a warning, retries are debug
+        lines, and the first frame received after it says that receiving works again.
+        """
         delay = BACKOFF_MIN_S
         while not stop.is_set():
             if not self.ensure_open():
@@ -161,16 +176,32 @@ class BusLink:
             except (self._can.CanError, OSError, ValueError) as exc:
                 self.bus_errors += 1
                 self.healthy = False
+                if self.outage_since_s < 0:
+                    self.outage_since_s = self.clock()
+                    self.outage_errors = 0
+                    log.warning(
+                        "bus %s receive failed: %s; retrying with back-off, state DEGRADED meanwhile",
+                        self.config.bus.channel,
+                        exc,
+                    )
+                self.outage_errors += 1
                 if self.owns_bus:
                     self.drop_bus(f"receive failed: {exc}")
-                else:
-                    log.warning("bus receive failed: %s", exc)
                 stop.wait(delay)
                 delay = min(delay * 2.0, BACKOFF_MAX_S)
                 continue
             if msg is None:
                 continue
             delay = BACKOFF_MIN_S
+            if self.outage_since_s >= 0:
+                log.info(
+                    "bus %s receiving works again after %.1f s (%d failed attempts)",
+                    self.config.bus.channel,
+                    self.clock() - self.outage_since_s,
+                    self.outage_errors,
+                )
+                self.outage_since_s = -1.0
+                self.healthy = True
             if msg.is_error_frame:
                 self.bus_errors += 1
                 continue

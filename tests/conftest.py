@@ -18,6 +18,11 @@ import pytest
 from firmware_py.codec import FrameCodec
 from firmware_py.config import Config, default_config_path, load_config
 from firmware_py.integrity import get_profile
+from tools.vm.pytest_plugin import (  # noqa: F401 (pytest hooks: the in-guest real-SocketCAN suite)
+    pytest_collection_finish,
+    pytest_terminal_summary,
+    pytest_unconfigure,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 FILES = Path(__file__).resolve().parent / "files"

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import platform
-import re
 import shutil
 import subprocess
 import sys
@@ -154,19 +153,5 @@ def test_time_limit_stops_the_guest(tmp_path: Path) -> None:
     assert _qemu_processes_for(tmp_path) == []
 
 
-@pytest.mark.usefixtures("vm")
-def test_socketcan_tests_pass_inside_the_guest() -> None:
-    test_file = "tests/test_vm_socketcan.py"
-    # addopts reset: the summary line must be printed; hypothesis' plugin alone costs ~20 s in the guest
-    pytest_args = "-o addopts= -q -rfEs -p no:cacheprovider -p no:hypothesispytest"
-    r = harness.run_in_vm(
-        f"{sys.executable} -m pytest {pytest_args} {test_file}",
-        timeout_s=170,
-        cwd=REPO,
-    )
-    assert r.completed, r.stderr + r.console[-4000:]
-    assert r.returncode == 0, r.stdout
-    summary = r.stdout.strip().splitlines()[-1]
-    n_tests = len(re.findall(r"^def test_", (REPO / test_file).read_text(), re.M))
-    assert re.fullmatch(rf"{n_tests} passed in [\d.]+s( \(\S+\))?", summary), summary  # none skipped
-    print(f"{test_file} in the guest: {summary}; boot+run+poweroff {r.elapsed_s:.1f} s")
+# tests/test_vm_socketcan.py runs inside the guest with the other real-SocketCAN tests, in one boot:
+# tests/test_vm_vcan_suite.py.

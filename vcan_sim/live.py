@@ -31,13 +31,15 @@ class LiveStats:
     """What a live run did.
 
     Attributes:
-        sent: frames sent. send_errors: sends the bus refused. received: frames received, by id.
+        sent: frames sent. send_errors: sends the bus refused. recv_errors: receive errors (link down).
+        received: frames received, by id.
         max_lag_s: the latest a frame was sent after its due time, s. late_frames: frames sent more
         than 1 ms late. simulated_s: simulated time reached, s. stopped: True if the stop event ended it.
     """
 
     sent: int = 0
     send_errors: int = 0
+    recv_errors: int = 0
     received: dict[int, int] = field(default_factory=dict)
     max_lag_s: float = 0.0
     late_frames: int = 0
@@ -96,7 +98,13 @@ class LiveRunner:
             remaining = due - clock()
             if remaining <= 0.0:
                 return True
-            msg = self.bus.recv(timeout=remaining if remaining < MAX_WAIT_S else MAX_WAIT_S)
+            wait = remaining if remaining < MAX_WAIT_S else MAX_WAIT_S
+            try:
+                msg = self.bus.recv(timeout=wait)
+            except can.CanError:  # the link went down (ENETDOWN): keep the schedule, retry
+                self.stats.recv_errors += 1
+                self.stop.wait(wait)
+                continue
             if msg is not None and not msg.is_error_frame:
                 cid = msg.arbitration_id
                 self.stats.received[cid] = self.stats.received.get(cid, 0) + 1

@@ -22,6 +22,7 @@ Also a command line: ``python3 tools/vm/harness.py check-host [IFACE] [--create]
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import shutil
@@ -35,6 +36,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 HERE = Path(__file__).resolve().parent
 SCRIPT = HERE / "vcan-vm.sh"
@@ -132,14 +134,130 @@ def run_in_vm(
     mem_mb: int | None = None,
     cpus: int | None = None,
     overlay: bool = True,
+    icount: int | None = None,
+    init: str | None = None,
 ) -> VMResult:
     """Boot the guest, create ``ifaces`` (vcan, up), run ``cmd`` (a shell command line), power off.
 
     ``timeout_s`` is the hard limit for the whole guest (boot, command, power-off); the guest is stopped
     when it is hit (``timed_out``). ``env`` adds variables to the host's PATH, HOME, LANG, VIRTUAL_ENV,
     TORQUECOMP_* ... that the guest gets anyway. ``out_dir`` (kept) is writable from the guest at the same
-    path; without it a temporary one is used and removed.
+    path; without it a temporary one is used and removed. ``icount`` (a shift, 0 = 1 ns per instruction)
+    gives the guest a virtual clock driven by the instructions it executes (``vcan-vm.sh --icount``);
+    ``init="systemd"`` boots the host's systemd as the guest's PID 1 and runs ``cmd`` as a unit under it.
     """
+    return start_in_vm(
+        cmd,
+        timeout_s,
+        cwd=cwd,
+        env=env,
+        out_dir=out_dir,
+        ifaces=ifaces,
+        mem_mb=mem_mb,
+        cpus=cpus,
+        overlay=overlay,
+        icount=icount,
+        init=init,
+    ).result()
+
+
+class VMRun:
+    """A guest running in the background (:func:`start_in_vm`); :meth:`result` waits for it."""
+
+    def __init__(self, cmd: str, args: list[str], out: Path, keep: bool, timeout_s: float) -> None:
+        self.cmd = cmd
+        self.out = out
+        self.keep = keep
+        self.timeout_s = timeout_s
+        self.t0 = time.monotonic()
+        self._result: VMResult | None = None
+        # Output goes to files, not pipes: a background wait then allocates nothing in this process
+        # (the host's allocation tests trace every thread's memory while the guest runs).
+        self._stdout = tempfile.TemporaryFile()  # noqa: SIM115 (closed by result())
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 (closed by result())
+        self.proc = subprocess.Popen(
+            args,
+            stdin=subprocess.DEVNULL,
+            stdout=self._stdout,
+            stderr=self._stderr,
+            start_new_session=True,
+        )
+
+    @staticmethod
+    def _read(f: IO[bytes]) -> bytes:
+        f.seek(0)
+        data: bytes = f.read()
+        f.close()
+        return data
+
+    def running(self) -> bool:
+        return self._result is None and self.proc.poll() is None
+
+    def stop(self) -> None:
+        """Stop the guest now (the script's trap stops qemu); :meth:`result` then reports no completion."""
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGTERM)
+
+    def result(self) -> VMResult:
+        """Wait for the guest (at most its time limit + 60 s) and return what it did."""
+        if self._result is not None:
+            return self._result
+        proc = self.proc
+        try:
+            remaining = self.timeout_s + 60 - (time.monotonic() - self.t0)
+            proc.wait(timeout=max(1.0, remaining))
+        except subprocess.TimeoutExpired:  # the script's own limit failed: stop it (its trap stops qemu)
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        elapsed = time.monotonic() - self.t0
+        raw_out, raw_err = self._read(self._stdout), self._read(self._stderr)
+
+        console = raw_out.decode("utf-8", "replace").replace("\r\n", "\n")
+        stderr = raw_err.decode("utf-8", "replace")
+        status_file = self.out / "status"
+        completed = status_file.is_file()
+        if completed:
+            returncode = int(status_file.read_text().strip())
+        elif proc.returncode == EXIT_UNAVAILABLE:
+            raise VMError(f"vcan-vm is not set up: {stderr.strip()}")
+        else:
+            returncode = proc.returncode if proc.returncode in (EXIT_TIMEOUT, EXIT_HARNESS) else EXIT_HARNESS
+        if not self.keep:
+            shutil.rmtree(self.out, ignore_errors=True)
+        self._result = VMResult(
+            args=self.cmd,
+            returncode=returncode,
+            stdout=command_output(console),
+            console=console,
+            stderr=stderr,
+            elapsed_s=elapsed,
+            completed=completed,
+            timed_out=not completed and proc.returncode == EXIT_TIMEOUT,
+            out_dir=self.out if self.keep else None,
+        )
+        return self._result
+
+
+def start_in_vm(
+    cmd: str,
+    timeout_s: float = 180.0,
+    *,
+    cwd: str | os.PathLike[str] | None = None,
+    env: Mapping[str, str] | None = None,
+    out_dir: str | os.PathLike[str] | None = None,
+    ifaces: Sequence[str] = ("vcan0",),
+    mem_mb: int | None = None,
+    cpus: int | None = None,
+    overlay: bool = True,
+    icount: int | None = None,
+    init: str | None = None,
+) -> VMRun:
+    """:func:`run_in_vm` without waiting: the guest boots in the background; ``.result()`` waits."""
     keep = out_dir is not None
     out = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="vcan-vm-"))
     out.mkdir(parents=True, exist_ok=True)
@@ -156,50 +274,12 @@ def run_in_vm(
         args += ["--cpus", str(cpus)]
     if not overlay:
         args.append("--no-overlay")
+    if icount is not None:
+        args += ["--icount", str(icount)]
+    if init is not None:
+        args += ["--init", init]
     args += ["--", cmd]
-
-    t0 = time.monotonic()
-    proc = subprocess.Popen(
-        args,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        start_new_session=True,
-    )
-    try:
-        raw_out, raw_err = proc.communicate(timeout=timeout_s + 60)
-    except subprocess.TimeoutExpired:  # the script's own limit failed: stop it (its trap stops qemu)
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            raw_out, raw_err = proc.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            raw_out, raw_err = proc.communicate()
-    elapsed = time.monotonic() - t0
-
-    console = raw_out.decode("utf-8", "replace").replace("\r\n", "\n")
-    stderr = raw_err.decode("utf-8", "replace")
-    status_file = out / "status"
-    completed = status_file.is_file()
-    if completed:
-        returncode = int(status_file.read_text().strip())
-    elif proc.returncode == EXIT_UNAVAILABLE:
-        raise VMError(f"vcan-vm is not set up: {stderr.strip()}")
-    else:
-        returncode = proc.returncode if proc.returncode in (EXIT_TIMEOUT, EXIT_HARNESS) else EXIT_HARNESS
-    if not keep:
-        shutil.rmtree(out, ignore_errors=True)
-    return VMResult(
-        args=cmd,
-        returncode=returncode,
-        stdout=command_output(console),
-        console=console,
-        stderr=stderr,
-        elapsed_s=elapsed,
-        completed=completed,
-        timed_out=not completed and proc.returncode == EXIT_TIMEOUT,
-        out_dir=out if keep else None,
-    )
+    return VMRun(cmd, args, out, keep, timeout_s)
 
 
 def command_output(console: str) -> str:

@@ -14,11 +14,17 @@
 # run options: --timeout S (hard limit for the whole guest, default $TORQUECOMP_VM_TIMEOUT or 240)
 #   --mem MB (1024)  --cpus N (1)  --out DIR (writable export, kept; default a temporary one)
 #   --env K=V (repeatable)  --iface NAME (repeatable, default vcan0)  --cwd DIR  --no-overlay
+#   --init systemd  the host's systemd as PID 1 of the guest (journald, udev; the command runs as a oneshot
+#                   unit that powers the guest off when it ends); default: a plain shell, no service manager
+#   --icount SHIFT  virtual guest clock: each instruction takes 2^SHIFT ns of guest time (0: a 1-GIPS CPU)
+#                   and idle time is skipped, so real-time loops keep their schedule in guest time however
+#                   slow TCG is; one CPU only. Wall time is what the instructions cost (default
+#                   $TORQUECOMP_VM_ICOUNT, empty: off, the guest clock is the host's)
 # run exit status: CMD's own, or 77 not set up, 124 time limit hit, 125 the guest gave no status.
 # Settings: TORQUECOMP_VM_BUILD (cache dir, default <repo>/build/vm), TORQUECOMP_VM_KERNEL (version),
 #   TORQUECOMP_VM_ACCEL (tcg; KVM hangs on some hosts), TORQUECOMP_VM_TIMEOUT, TORQUECOMP_VM_MEM,
-#   TORQUECOMP_VM_CPUS, TORQUECOMP_VM_KAPPEND (kernel command line instead of "quiet loglevel=1", e.g.
-#   "loglevel=7 tqvm_trace=1" shows the boot with timings).
+#   TORQUECOMP_VM_CPUS, TORQUECOMP_VM_ICOUNT, TORQUECOMP_VM_KAPPEND (kernel command line instead of
+#   "quiet loglevel=1", e.g. "loglevel=7 tqvm_trace=1" shows the boot with timings).
 
 set -euo pipefail
 
@@ -96,6 +102,9 @@ missing_packages() { # print the Debian packages still needed, one per line
     command -v cpio >/dev/null 2>&1 || echo cpio
     command -v ip >/dev/null 2>&1 || echo iproute2
     command -v timeout >/dev/null 2>&1 || echo coreutils
+    # --init systemd: the host's systemd as the guest's PID 1, with udev for device units
+    [[ -x /lib/systemd/systemd ]] || echo systemd
+    [[ -x /lib/systemd/systemd-udevd ]] || echo udev
     if ! find_kernel; then
         echo linux-image-amd64
         # linux-image-* needs an initramfs generator; the smallest one, unless one is already there
@@ -260,7 +269,8 @@ cleanup() {
 
 cmd_run() {
     local timeout_s=${TORQUECOMP_VM_TIMEOUT:-240} mem=${TORQUECOMP_VM_MEM:-1024} cpus=${TORQUECOMP_VM_CPUS:-1}
-    local accel=${TORQUECOMP_VM_ACCEL:-tcg} cwd=$PWD overlay=1 out_arg=""
+    local accel=${TORQUECOMP_VM_ACCEL:-tcg} cwd=$PWD overlay=1 out_arg="" icount=${TORQUECOMP_VM_ICOUNT:-}
+    local init=stage2
     local -a extra_env=() ifaces=()
     while (($#)); do
         case $1 in
@@ -272,6 +282,8 @@ cmd_run() {
             --iface) ifaces+=("$2"); shift 2 ;;
             --cwd) cwd=$2; shift 2 ;;
             --no-overlay) overlay=0; shift ;;
+            --icount) icount=$2; shift 2 ;;
+            --init) init=$2; shift 2 ;;
             --) shift; break ;;
             -*) die "unknown run option $1" ;;
             *) break ;;
@@ -281,6 +293,16 @@ cmd_run() {
     ((${#ifaces[@]})) || ifaces=(vcan0)
     local cmdline="$*"
     [[ $timeout_s =~ ^[0-9]+([.][0-9]+)?$ ]] || die "--timeout wants seconds, got '$timeout_s'"
+    [[ $init == stage2 || $init == systemd ]] || die "--init wants stage2 or systemd, got '$init'"
+    if [[ $init == systemd ]]; then
+        ((overlay)) || die "--init systemd needs the overlay (not --no-overlay)"
+        [[ -x /lib/systemd/systemd ]] || unavailable "no /lib/systemd/systemd on this host (Debian package systemd)"
+    fi
+    if [[ -n $icount ]]; then
+        [[ $icount =~ ^[0-9]$ ]] || die "--icount wants a shift 0..9, got '$icount'"
+        [[ $accel == tcg ]] || die "--icount needs accel tcg, not $accel"
+        ((cpus == 1)) || die "--icount runs one CPU only (got --cpus $cpus)"
+    fi
 
     local missing
     missing=$(missing_packages | tr '\n' ' ')
@@ -309,6 +331,7 @@ cmd_run() {
         echo "OUT_PATH=$(sq "$OUT")"
         echo "STAGE2=$(sq "$HERE/guest-stage2.sh")"
         echo "OVERLAY=$overlay"
+        echo "INIT=$init"
     } >"$OUT/job.conf"
     local var shell=/bin/sh
     [[ -x /bin/bash ]] && shell=/bin/bash
@@ -339,9 +362,10 @@ cmd_run() {
         -append "console=ttyS0 panic=-1 ${TORQUECOMP_VM_KAPPEND:-quiet loglevel=1} i8042.noaux i8042.nokbd i8042.nopnp mitigations=off"
         -virtfs "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap"
         -virtfs "local,path=$OUT,mount_tag=vmout,security_model=none,multidevs=remap")
-    if [[ -n ${TORQUECOMP_VM_XARGS:-} ]]; then
-        read -r -a xargs_ <<<"$TORQUECOMP_VM_XARGS"
-        qemu+=("${xargs_[@]}")
+    if [[ -n $icount ]]; then
+        # the guest's clock counts executed instructions (2^shift ns each) and jumps over idle time:
+        # the guest is a machine of fixed speed whatever the host's load, and never lags in its own time
+        qemu+=(-icount "shift=$icount,sleep=off")
     fi
     local t0 t1 rc=0
     t0=$(date +%s.%N)
@@ -356,7 +380,7 @@ cmd_run() {
         local status
         status=$(<"$OUT/status")
         [[ $status =~ ^[0-9]+$ ]] || die "bad status file content '$status'"
-        say "status $status, boot+run+poweroff ${elapsed} s (kernel $KVER, accel $accel)"
+        say "status $status, boot+run+poweroff ${elapsed} s (kernel $KVER, accel $accel${icount:+, icount shift $icount})"
         return "$status"
     fi
     if ((rc == 124 || rc == 137)); then

@@ -1,0 +1,227 @@
+"""torquecomp@vcan0.service under a real systemd (PID 1 of the vcan-vm guest): start on the interface,
+readiness, STATUS=, reload, a watchdog restart after the daemon hangs, stop when the interface goes.
+
+Runs only where systemd is PID 1 and the machine may be changed freely: inside the guest booted with
+`vcan-vm.sh run --init systemd` (tests/test_vm_vcan_suite.py does that), whose root is an overlay whose
+writes vanish at power-off; or on a host with TORQUECOMP_SYSTEMD_TEST=1 (it installs into /opt/torquecomp,
+/etc/torquecomp and /etc/systemd/system, and deletes and re-creates the vcan interface). Elsewhere skipped.
+
+The installation follows docs/deployment.md, with one difference: the venv at /opt/torquecomp/venv is made
+from Debian's /usr/bin/python3 and reaches the project's packages through a .pth file naming the
+development venv's site-packages (the guest has no network for `pip install`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tools.vm import harness, rig
+
+REPO = Path(__file__).resolve().parents[1]
+UNIT = "torquecomp@{}.service"
+
+
+def _why_not() -> str | None:
+    try:
+        pid1 = Path("/proc/1/comm").read_text().strip()
+    except OSError as e:
+        return f"cannot read /proc/1/comm: {e}"
+    if pid1 != "systemd":
+        return f"PID 1 is {pid1!r}, not systemd (tests/test_vm_vcan_suite.py boots a guest with systemd)"
+    if not (harness.in_vm() or os.environ.get("TORQUECOMP_SYSTEMD_TEST") == "1"):
+        return (
+            "installs units and re-creates the vcan interface: only in the guest or TORQUECOMP_SYSTEMD_TEST=1"
+        )
+    return None
+
+
+_WHY = _why_not()
+if _WHY:
+    pytest.skip(_WHY, allow_module_level=True)
+
+CHANNEL = os.environ.get(harness.ENV_VCAN) or "vcan0"
+UNIT = UNIT.format(CHANNEL)
+VENV = Path("/opt/torquecomp/venv")
+CONFDIR = Path("/etc/torquecomp")
+STATE = Path("/var/lib/private/torquecomp/state.bin")  # StateDirectory= with DynamicUser=yes
+
+
+def sh(*args: str, check: bool = True, timeout: float = 120) -> str:
+    p = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+    if check and p.returncode != 0:
+        raise AssertionError(f"{' '.join(args)}: status {p.returncode}\n{p.stdout}{p.stderr}")
+    return p.stdout
+
+
+def show(*props: str) -> dict[str, str]:
+    out = sh("systemctl", "show", UNIT, *(f"--property={p}" for p in props))
+    return dict(line.split("=", 1) for line in out.splitlines() if "=" in line)
+
+
+def journal(unit: str | None = None) -> list[dict[str, str]]:
+    args = ["journalctl", "--no-pager", "-o", "json", "-b"]
+    if unit:
+        args += ["-u", unit]
+    return [json.loads(ln) for ln in sh(*args).splitlines() if ln.strip()]
+
+
+def _message(entry: dict[str, str]) -> str:
+    msg = entry.get("MESSAGE", "")
+    return msg if isinstance(msg, str) else bytes(msg).decode("utf-8", "replace")
+
+
+def install() -> None:
+    """The layout of docs/deployment.md: venv, configuration and DBC, the unit template."""
+    if not (VENV / "bin" / "python").exists():
+        sh("/usr/bin/python3", "-m", "venv", "--without-pip", str(VENV))
+    dev_site = next(Path(sys.prefix).glob("lib/python3*/site-packages"))  # the development venv's
+    (next(VENV.glob("lib/python3*/site-packages")) / "torquecomp-dev.pth").write_text(
+        f"import site; site.addsitedir({str(dev_site)!r})\n"
+    )
+    script = VENV / "bin" / "torquecomp"
+    script.write_text(
+        f"#!{VENV}/bin/python\nimport sys\nfrom firmware_py.cli import main\nsys.exit(main())\n"
+    )
+    script.chmod(0o755)
+    CONFDIR.mkdir(parents=True, exist_ok=True)
+    shutil.copy(REPO / "dbc" / "torquecomp.toml", CONFDIR / "torquecomp.toml")  # systemd/torquecomp.toml
+    shutil.copy(REPO / "dbc" / "torquecomp_p2.dbc", CONFDIR / "torquecomp_p2.dbc")
+    shutil.copy(REPO / "systemd" / "torquecomp@.service", "/etc/systemd/system/torquecomp@.service")
+    sh("systemctl", "daemon-reload")
+
+
+def wait_show(pred: str, timeout_s: float, **want: str) -> dict[str, str]:
+    got: dict[str, str] = {}
+
+    def ok() -> bool:
+        got.update(show(*want))
+        return all(got.get(k) == v for k, v in want.items())
+
+    try:
+        rig.wait_for(ok, timeout_s, pred, poll_s=0.25)
+    except AssertionError as e:
+        raise AssertionError(f"{e}: {got}\n{sh('systemctl', 'status', UNIT, check=False)}") from None
+    return got
+
+
+@dataclass
+class UnitRun:
+    started_by_device: dict[str, str]
+    status_texts: list[str]
+    pid_before_reload: str
+    after_reload: dict[str, str]
+    t_stop: float  # monotonic µs of the SIGSTOP
+    after_restart: dict[str, str]
+    after_link_gone: dict[str, str]
+    journal: list[dict[str, str]]
+    state_saved: bool
+
+
+@pytest.fixture(scope="module")
+def unit() -> UnitRun:
+    install()
+    # the interface appears after the unit is enabled: [Install] WantedBy= its device unit starts it
+    sh("ip", "link", "del", "dev", CHANNEL, check=False)
+    sh("systemctl", "enable", UNIT)
+    sh("ip", "link", "add", "dev", CHANNEL, "type", "vcan")
+    sh("ip", "link", "set", "up", CHANNEL)
+    started = wait_show("the unit to start with the interface", 180, ActiveState="active", SubState="running")
+    started.update(show("MainPID", "NRestarts", "WatchdogUSec", "Type", "StatusText", "User"))
+    uid_line = next(ln for ln in Path(f"/proc/{started['MainPID']}/status").read_text().splitlines()
+                    if ln.startswith("Uid:"))  # fmt: skip
+    started["uid"] = uid_line.split()[1]
+    texts = [show("StatusText")["StatusText"]]
+    time.sleep(2.5)
+    texts.append(show("StatusText")["StatusText"])
+
+    pid = started["MainPID"]
+    sh("systemctl", "reload", UNIT)
+    time.sleep(3.0)
+    after_reload = show("ActiveState", "SubState", "MainPID", "NRestarts")
+
+    # the daemon hangs: frozen by SIGSTOP, its loop sends no WATCHDOG=1 any more
+    t_stop = time.clock_gettime(time.CLOCK_MONOTONIC) * 1e6
+    sh("kill", "-STOP", after_reload["MainPID"])
+    rig.wait_for(lambda: show("NRestarts")["NRestarts"] == "1", 60, "systemd to restart the hung daemon")
+    after = wait_show("the restarted daemon to be ready", 180, ActiveState="active", SubState="running")
+    after.update(show("MainPID", "NRestarts", "StatusText"))
+
+    # the interface goes away: BindsTo= its device unit stops the daemon (state saved)
+    sh("ip", "link", "del", "dev", CHANNEL)
+    gone = wait_show("the unit to stop with the interface", 90, ActiveState="inactive")
+    entries = journal()
+    (Path(os.environ.get(harness.ENV_VM_OUT, "/tmp")) / "systemd-journal.txt").write_text(
+        sh("journalctl", "--no-pager", "-b", "-o", "short-monotonic", check=False)
+    )
+    sh("ip", "link", "add", "dev", CHANNEL, "type", "vcan", check=False)
+    sh("ip", "link", "set", "up", CHANNEL, check=False)
+    return UnitRun(started, texts, pid, after_reload, t_stop, after, gone, entries, STATE.is_file())
+
+
+def _unit_messages(run: UnitRun, pattern: str) -> list[tuple[int, str]]:
+    out = []
+    for e in run.journal:
+        if e.get("_SYSTEMD_UNIT") == UNIT or e.get("UNIT") == UNIT or e.get("USER_UNIT") == UNIT:
+            msg = _message(e)
+            if re.search(pattern, msg):
+                out.append((int(e["__MONOTONIC_TIMESTAMP"]), msg))
+    return out
+
+
+def test_unit_starts_when_the_interface_appears_and_is_ready_after_the_daemon(unit: UnitRun) -> None:
+    s = unit.started_by_device
+    assert (s["Type"], s["WatchdogUSec"]) == ("notify", "5s"), s
+    assert s["NRestarts"] == "0"
+    # DynamicUser=yes: a transient user named after the unit, its UID from systemd's dynamic range
+    assert s["User"] == "torquecomp" and 61184 <= int(s["uid"]) <= 65519, s
+    running = _unit_messages(unit, r"^running: law ")
+    started = _unit_messages(unit, r"^Started torquecomp")
+    assert running and started, [m for _, m in _unit_messages(unit, ".")][:20]
+    # Type=notify: "Started" only after the daemon said READY=1, which it does after logging "running:"
+    assert running[0][0] < started[0][0]
+
+
+def test_status_line_is_the_daemons_status(unit: UnitRun) -> None:
+    for text in unit.status_texts:
+        status = rig.parse_status(text)
+        assert text.startswith("C^=") and {"state", "reason", "fresh", "rx_dropped", "overruns"} <= set(
+            status
+        )
+        assert status["fresh"] == f"0/{len(rig.MAPPED_INPUT_IDS)}"  # no simulator here: nothing fresh
+        assert (status["state"], status["reason"]) == ("INIT", "STARTUP"), text
+
+
+def test_reload_keeps_the_process(unit: UnitRun) -> None:
+    a = unit.after_reload
+    assert (a["ActiveState"], a["MainPID"], a["NRestarts"]) == ("active", unit.pid_before_reload, "0"), a
+    assert _unit_messages(unit, r"^configuration reloaded from /etc/torquecomp/torquecomp\.toml")
+
+
+def test_hung_daemon_is_killed_by_the_watchdog_and_restarted(unit: UnitRun) -> None:
+    timeouts = _unit_messages(unit, r"[Ww]atchdog timeout")
+    assert timeouts, [m for _, m in _unit_messages(unit, ".")]
+    # 5 s after the last WATCHDOG=1, which came at most 2.5 s before the SIGSTOP
+    delay_s = (timeouts[0][0] - unit.t_stop) / 1e6
+    assert 2.0 <= delay_s <= 6.5, delay_s
+    assert _unit_messages(unit, r"ABRT|signal 6|code=dumped")
+    assert _unit_messages(unit, r"Scheduled restart job, restart counter is at 1")
+    a = unit.after_restart
+    assert a["NRestarts"] == "1" and a["MainPID"] not in ("0", unit.after_reload["MainPID"]), a
+    assert a["StatusText"].startswith("C^="), a
+
+
+def test_unit_stops_with_its_interface_and_saves_state(unit: UnitRun) -> None:
+    assert unit.after_link_gone["ActiveState"] == "inactive"
+    assert _unit_messages(unit, r"^stopped: C\^=")
+    assert unit.state_saved, f"no {STATE}"
