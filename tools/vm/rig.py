@@ -148,7 +148,8 @@ class Proc:
         return self.popen.poll()
 
     def text(self) -> str:
-        self._out.flush()
+        if not self._out.closed:  # closed once the process was killed
+            self._out.flush()
         return self.log.read_text(encoding="utf-8", errors="replace")
 
     def send_signal(self, sig: int) -> None:
