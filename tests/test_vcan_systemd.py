@@ -98,6 +98,12 @@ def install() -> None:
     shutil.copy(REPO / "dbc" / "torquecomp.toml", CONFDIR / "torquecomp.toml")  # systemd/torquecomp.toml
     shutil.copy(REPO / "dbc" / "torquecomp_p2.dbc", CONFDIR / "torquecomp_p2.dbc")
     shutil.copy(REPO / "systemd" / "torquecomp@.service", "/etc/systemd/system/torquecomp@.service")
+    if str(REPO).startswith("/tmp/") or str(dev_site).startswith("/tmp/"):
+        # A checkout under /tmp (CI may clone there) is hidden by the unit's PrivateTmp=yes; the .pth
+        # above needs it, so this test's install binds it in read-only. The unit itself is unchanged.
+        dropin = Path("/etc/systemd/system/torquecomp@.service.d")
+        dropin.mkdir(parents=True, exist_ok=True)
+        (dropin / "dev-tree.conf").write_text(f"[Service]\nBindReadOnlyPaths={REPO}\n")
     sh("systemctl", "daemon-reload")
 
 
