@@ -34,16 +34,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from .codegen import REJECTION_REASONS as REJECTION_REASONS  # re-exported: the reasons, in order
 from .codegen import Decoder, compile_decoder
 from .config import OUTPUT_QUANTITIES, ContractConfig, MessageRule, SignalRef
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
 from .measurement import INTEGER_QUANTITIES, Measurement
 from .vehicle import VehicleParams
-
-#: Rejection reasons, in the order they are checked. Index = reason code.
-REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
-R_LENGTH, R_CHECKSUM, R_COUNTER, R_NAN, R_RANGE = range(5)
 
 #: Flag added to a 29-bit identifier to key it apart from an 11-bit one.
 EXTENDED_FLAG = 0x8000_0000

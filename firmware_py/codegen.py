@@ -20,8 +20,9 @@ from .measurement import Measurement
 if TYPE_CHECKING:
     from .codec import RxMessage
 
-#: Rejection indices, as in `firmware_py.codec.REJECTION_REASONS`.
-_LENGTH, _CHECKSUM, _COUNTER, _NAN, _RANGE = range(5)
+#: Rejection reasons, in the order they are checked (index = the counter slot in ``rx.rejected``).
+REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
+_LENGTH, _CHECKSUM, _COUNTER, _NAN, _RANGE = range(len(REJECTION_REASONS))
 
 Decoder = Callable[[bytes | bytearray, float], bool]
 

@@ -402,7 +402,7 @@ class Daemon:
                 comp.estimator.import_state(old_state)
             except ValueError:
                 log.warning("reload: law state could not be carried over; C^ from C^0")
-        bus_changed = dataclasses.replace(config.bus) != dataclasses.replace(self.config.bus)
+        bus_changed = config.bus != self.config.bus
         comp.loop.sink = self.link
         comp.loop.overruns = self.comp.loop.overruns
         self.comp = comp
