@@ -56,6 +56,13 @@ def test_setup_that_cannot_install_says_why_in_one_line() -> None:
     if os.geteuid() == 0:
         if shutil.which("setpriv") is None:
             pytest.skip("setpriv (util-linux) missing: cannot drop root to test the not-root path")
+        probe = subprocess.run(
+            ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "test", "-x", str(SCRIPT)],
+            capture_output=True,
+            timeout=30,
+        )
+        if probe.returncode != 0:  # e.g. a checkout inside a 0700 directory (mktemp -d)
+            pytest.skip(f"{SCRIPT} is not reachable by an unprivileged user: cannot test the not-root path")
         p = _script("setup", env=env, user="65534")
     else:
         p = _script("setup", env=env)
