@@ -29,13 +29,13 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .codegen import REJECTION_REASONS as REJECTION_REASONS  # re-exported: the reasons, in order
-from .codegen import Decoder, compile_decoder
+from .codegen import Decoder, compile_decoder, compile_encoder
 from .config import OUTPUT_QUANTITIES, ContractConfig, MessageRule, SignalRef
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
@@ -203,6 +203,7 @@ class RxMessage:
         "last_counter",
         "last_rx_s",
         "length",
+        "linear",
         "name",
         "needs_be",
         "profile",
@@ -241,6 +242,7 @@ class RxMessage:
         self.counter_modulus = 1 << counter.length if counter is not None else 0
         self.keep = _keep_mask(self.length, self.checksum_field)
         self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
+        self.linear = profile.linear_form(self.arbitration_id, self.is_extended, self.keep)
         self.fields = tuple(fields)
         self.counter_limit = contract.counter_fail_limit
         self.has_net_parts = any(f.quantity in _NET_TORQUE_PARTS for f in fields)
@@ -273,12 +275,15 @@ class TxMessage:
         "counter_field",
         "counter_modulus",
         "cycle_s",
+        "encode",
         "fields",
         "is_extended",
         "keep",
         "length",
+        "linear",
         "name",
         "profile",
+        "source",
     )  # fmt: skip
 
     def __init__(
@@ -305,6 +310,10 @@ class TxMessage:
         self.counter = 0
         self.keep = _keep_mask(self.length, self.checksum_field)
         self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
+        self.linear = profile.linear_form(self.arbitration_id, self.is_extended, self.keep)
+        #: The generated encoder (set by FrameCodec) and its source.
+        self.encode: Callable[[], bytearray] | None = None
+        self.source = ""
         # (quantity, big endian, shift, mask, raw per SI unit, raw offset, raw min, raw max)
         self.compiled = tuple(
             (q, b.big_endian, b.shift, b.mask, g, o, lo, hi) for q, b, g, o, lo, hi in fields
@@ -400,11 +409,13 @@ class FrameCodec:
         self._build_rx(dbc, contract, vehicle, cfg)
         self._build_tx(dbc, contract, cfg)
         self._rx_list = tuple(self.rx.values())
-        self._decoders: dict[int, Decoder] = {}
+        #: Frame key -> the message's generated decoder (what `decode` dispatches to; a replay
+        #: loop may call it directly and count a missing key with `count_unknown`).
+        self.decoders: dict[int, Decoder] = {}
         for key, rx in self.rx.items():
             decoder = compile_decoder(rx, self.measurement, self._combine_net)
             rx.decode = decoder
-            self._decoders[key] = decoder
+            self.decoders[key] = decoder
 
     @classmethod
     def from_contract(cls, contract: ContractConfig, vehicle: VehicleParams) -> FrameCodec:
@@ -555,6 +566,8 @@ class FrameCodec:
                 )
             )
         self.tx = tuple(tx)
+        for message in self.tx:
+            message.encode = compile_encoder(message, self.outputs)
 
     # -- hot path: decoding ---------------------------------------------------------------------------
 
@@ -565,11 +578,16 @@ class FrameCodec:
         done by the message's generated decoder (`firmware_py.codegen`). Allocates nothing that
         outlives the call.
         """
-        decoder = self._decoders.get(key)
+        decoder = self.decoders.get(key)
         if decoder is None:
             self.unknown_frames += 1
             return False
         return decoder(data, t_s)
+
+    def count_unknown(self) -> bool:
+        """Count one frame of an unmapped identifier; False (it is not accepted)."""
+        self.unknown_frames += 1
+        return False
 
     def check_timeouts(self, now_s: float) -> None:
         """Update each message's freshness at time `now_s`, s; count fresh-to-stale events."""
@@ -595,40 +613,12 @@ class FrameCodec:
         """Encode `outputs` into `tx.buffer` with the next counter and the checksum; return the buffer.
 
         SI values are rounded to the DBC resolution and saturated at the signal's range
-        (diagnostic counters saturate rather than wrap); a NaN is sent as the range minimum.
+        (diagnostic counters saturate rather than wrap); a NaN is sent as the range minimum. The
+        work is done by the message's generated encoder (`firmware_py.codegen.compile_encoder`).
         """
-        out = self.outputs
-        le = 0
-        be = 0
-        for quantity, big_endian, shift, mask, per_si, raw_offset, lo, hi in tx.compiled:
-            raw_f = getattr(out, quantity) * per_si + raw_offset
-            if not raw_f >= lo:  # also catches NaN
-                raw_f = lo
-            elif raw_f > hi:
-                raw_f = hi
-            if big_endian:
-                be |= (round(raw_f) & mask) << shift
-            else:
-                le |= (round(raw_f) & mask) << shift
-        kf = tx.counter_field
-        if kf is not None:
-            if kf.big_endian:
-                be |= tx.counter << kf.shift
-            else:
-                le |= tx.counter << kf.shift
-            tx.counter = tx.profile.next_counter(tx.counter, tx.counter_modulus)
-        buf = tx.buffer
-        n = tx.length
-        if be:
-            le |= int.from_bytes(be.to_bytes(n, "big"), "little")
-        buf[:] = le.to_bytes(n, "little")  # same length: the buffer is not reallocated
-        if tx.checksum_field is not None:
-            crc = tx.check(buf)
-            if tx.checksum_byte >= 0:
-                buf[tx.checksum_byte] = crc
-            else:
-                _insert(buf, tx.checksum_field, crc)
-        return buf
+        encoder = tx.encode
+        assert encoder is not None
+        return encoder()
 
     # -- reporting (not on the hot path) --------------------------------------------------------------
 

@@ -1,4 +1,4 @@
-"""Per-message decoders generated at start-up: the codec's hot path as straight-line Python.
+"""Per-message decoders and encoders generated at start-up: the codec's hot path as straight-line Python.
 
 `compile_decoder` turns one compiled `RxMessage` (its fields' shifts, masks, signs, ranges
 and affine conversions to SI, its integrity rule) into a function ``decode(data, t_s) ->
@@ -14,11 +14,11 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from .integrity import IntegrityProfile
+from .integrity import IntegrityProfile, LinearChecksum
 from .measurement import Measurement
 
 if TYPE_CHECKING:
-    from .codec import RxMessage
+    from .codec import OutputRecord, RxMessage, TxMessage
 
 #: Rejection reasons, in the order they are checked (index = the counter slot in ``rx.rejected``).
 REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
@@ -29,6 +29,16 @@ Decoder = Callable[[bytes | bytearray, float], bool]
 
 def _word(big_endian: bool) -> str:
     return "be" if big_endian else "le"
+
+
+def _table_names(linear: LinearChecksum) -> list[str]:
+    return [f"crc_t{j}" for j in range(len(linear.tables))]
+
+
+def _affine(value: str, gain: float, offset: float) -> str:
+    """Source of value·gain + offset, without a factor of 1 or a zero offset."""
+    text = value if gain == 1.0 else f"{value} * {gain!r}"
+    return text if offset == 0.0 else f"{text} + {offset!r}"
 
 
 def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder:
@@ -44,7 +54,8 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     if rx.check_checksum:
         cf = rx.checksum_field
         assert cf is not None
-        emit(f"    if ({_word(cf.big_endian)} >> {cf.shift}) & {cf.mask} != check(data):")
+        expected = rx.linear.expression("le", _table_names(rx.linear)) if rx.linear else "check(data)"
+        emit(f"    if ({_word(cf.big_endian)} >> {cf.shift}) & {cf.mask} != {expected}:")
         emit(f"        rejected[{_CHECKSUM}] += 1")
         emit("        return False")
     if rx.check_counter:
@@ -80,6 +91,8 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
         "check": rx.check,
         "next_counter": rx.profile.next_counter,
     }
+    if rx.linear is not None:
+        constants.update(zip(_table_names(rx.linear), rx.linear.tables, strict=True))
     for i, f in enumerate(rx.fields):
         raw, value = f"r{i}", f"v{i}"
         emit(f"    {raw} = ({_word(f.big_endian)} >> {f.shift}) & {f.mask}")
@@ -108,7 +121,7 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             emit(f"        rejected[{_RANGE}] += 1")
             emit("        return False")
         source = f"lookup{i}[{raw}]" if f.lookup else raw
-        emit(f"    {value} = {source} * {f.gain!r} + {f.bias!r}")
+        emit(f"    {value} = {_affine(source, f.gain, f.bias)}")
         limits = []
         if math.isfinite(f.si_min):
             limits.append(f"{value} < {f.si_min!r}")
@@ -136,3 +149,71 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     rx.source = source
     decoder: Decoder = namespace["decode"]
     return decoder
+
+
+Encoder = Callable[[], bytearray]
+
+
+def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
+    """The encoder of `tx`: reads `out`, writes `tx.buffer` (next counter, checksum), returns it.
+
+    Each value: SI times raw-per-SI plus the raw offset, saturated at the field's raw range (a NaN
+    becomes the minimum), rounded half to even (Python's `round`), masked and shifted into place.
+    """
+    lines = ["def encode():", "    le = 0"]
+    emit = lines.append
+    any_be = any(f[1] for f in tx.compiled) or (tx.counter_field is not None and tx.counter_field.big_endian)
+    if any_be:
+        emit("    be = 0")
+    for i, (quantity, big_endian, shift, mask, per_si, raw_offset, lo, hi) in enumerate(tx.compiled):
+        raw = f"r{i}"
+        emit(f"    {raw} = {_affine('out.' + quantity, per_si, raw_offset)}")
+        emit(f"    if not {raw} >= {lo!r}:  # also catches NaN")
+        emit(f"        {raw} = {lo!r}")
+        emit(f"    elif {raw} > {hi!r}:")
+        emit(f"        {raw} = {hi!r}")
+        emit(f"    {_word(big_endian)} |= (round({raw}) & {mask}) << {shift}")
+    kf = tx.counter_field
+    if kf is not None:
+        inline = type(tx.profile).next_counter is IntegrityProfile.next_counter
+        successor = (
+            f"(counter + {tx.profile.counter_step}) % {tx.counter_modulus}"
+            if inline
+            else f"next_counter(counter, {tx.counter_modulus})"
+        )
+        emit("    counter = tx.counter")
+        emit(f"    {_word(kf.big_endian)} |= counter << {kf.shift}")
+        emit(f"    tx.counter = {successor}")
+    if any_be:
+        emit(f'    le |= int.from_bytes(be.to_bytes({tx.length}, "big"), "little")')
+    cf = tx.checksum_field
+    linear = tx.linear if cf is not None and not cf.big_endian else None
+    if linear is not None:
+        assert cf is not None
+        emit(f"    le |= (({linear.expression('le', _table_names(linear))}) & {cf.mask}) << {cf.shift}")
+    emit(f'    buf[:] = le.to_bytes({tx.length}, "little")  # same length: not reallocated')
+    if cf is not None and linear is None:
+        emit("    crc = check(buf)")
+        if tx.checksum_byte >= 0:
+            emit(f"    buf[{tx.checksum_byte}] = crc")
+        else:
+            emit("    insert(buf, checksum_field, crc)")
+    emit("    return buf")
+    from .codec import _insert
+
+    namespace: dict[str, Any] = {
+        "out": out,
+        "tx": tx,
+        "buf": tx.buffer,
+        "check": tx.check,
+        "next_counter": tx.profile.next_counter,
+        "insert": _insert,
+        "checksum_field": cf,
+    }
+    if linear is not None:
+        namespace.update(zip(_table_names(linear), linear.tables, strict=True))
+    source = "\n".join(lines) + "\n"
+    exec(compile(source, f"<torquecomp encoder {tx.name}>", "exec"), namespace)
+    tx.source = source
+    encoder: Encoder = namespace["encode"]
+    return encoder

@@ -30,13 +30,24 @@ state signal (LOCKED), "sync" the speeds (the low-passed engine-minus-motor spee
 
 from __future__ import annotations
 
-import math
-
 from .laws.base import WheelSelection
 from .laws.params import EstimatorParams
 from .measurement import CLUTCH_LOCKED, Measurement
 from .states import EstReason
 from .vehicle import VehicleParams
+
+# Members bound once: attribute access on an Enum class costs about 0.2 µs, a large part of a step.
+_R_CLUTCH_NOT_LOCKED = EstReason.CLUTCH_NOT_LOCKED
+_R_CLUTCH_SETTLING = EstReason.CLUTCH_SETTLING
+_R_ENGINE_OFF = EstReason.ENGINE_OFF
+_R_GBX_CLUTCH_OPEN = EstReason.GBX_CLUTCH_OPEN
+_R_IMPLAUSIBLE = EstReason.IMPLAUSIBLE
+_R_INPUT_INVALID = EstReason.INPUT_INVALID
+_R_INPUT_STALE = EstReason.INPUT_STALE
+_R_NONE = EstReason.NONE
+_R_NO_GEAR = EstReason.NO_GEAR
+_R_SHIFT = EstReason.SHIFT
+_R_STARTUP = EstReason.STARTUP
 
 _LOCK_STATE = 1
 _LOCK_SYNC = 2
@@ -82,7 +93,7 @@ class EnableLogic:
 
     def reset(self) -> None:
         """Forget the timers and filters (as after invalid inputs)."""
-        self.reason = EstReason.STARTUP
+        self.reason = _R_STARTUP
         self.allowed = False
         self.lock_time_s = 0.0
         self.settle_time_s = 0.0
@@ -96,33 +107,27 @@ class EnableLogic:
         """Advance the timers by `dt_s` (s) and return the first failing condition (NONE: adapt)."""
         reason = self._evaluate(m, dt_s, inputs_valid, inputs_fresh)
         self.reason = reason
-        self.allowed = reason is EstReason.NONE
+        self.allowed = reason is _R_NONE
         return reason
 
     def _evaluate(self, m: Measurement, dt_s: float, inputs_valid: bool, inputs_fresh: bool) -> EstReason:
         p = self.params
         if not inputs_fresh:
             self.reset()
-            return EstReason.INPUT_STALE
+            return _R_INPUT_STALE
         if not inputs_valid:
             self.reset()
-            return EstReason.INPUT_INVALID
+            return _R_INPUT_INVALID
         we = m.engine_speed_rad_s
         wm = m.motor_speed_rad_s
         ww = self.wheels.mean(m)
         x = m.engine_torque_nominal_nm
         tm = m.motor_torque_nm
-        if not (
-            math.isfinite(we)
-            and math.isfinite(wm)
-            and math.isfinite(ww)
-            and math.isfinite(x)
-            and math.isfinite(tm)
-            and math.isfinite(m.input_shaft_speed_rad_s)
-            and we >= 0.0
-        ):
+        # one test for all six: a NaN or an infinity in the sum makes its product with 0 a NaN
+        # (the decoded values are bounded by their DBC ranges, so a finite sum cannot overflow)
+        if not ((we + wm + ww + x + tm + m.input_shaft_speed_rad_s) * 0.0 == 0.0 and we >= 0.0):
             self.reset()
-            return EstReason.IMPLAUSIBLE
+            return _R_IMPLAUSIBLE
         # timers and filters, whatever fails below
         gear = m.gear
         gbx = m.gearbox_clutch_engaged
@@ -155,19 +160,19 @@ class EnableLogic:
         self._gbx = gbx
         # the conditions, in order
         if not running:
-            return EstReason.ENGINE_OFF
+            return _R_ENGINE_OFF
         it = self.vehicle.gear_ratio(gear)
         if it == 0.0:
-            return EstReason.NO_GEAR
+            return _R_NO_GEAR
         if not gbx:
-            return EstReason.GBX_CLUTCH_OPEN
+            return _R_GBX_CLUTCH_OPEN
         if m.shift_in_progress or self.settle_time_s < p.shift_settle_time_s:
-            return EstReason.SHIFT
+            return _R_SHIFT
         if not locked:
-            return EstReason.CLUTCH_NOT_LOCKED
+            return _R_CLUTCH_NOT_LOCKED
         if self.lock_time_s < p.min_lock_time_s:
-            return EstReason.CLUTCH_SETTLING
+            return _R_CLUTCH_SETTLING
         rate = wm / it - self.i_f * ww
         if (rate if rate >= 0.0 else -rate) > p.ratio_tolerance_rad_s:
-            return EstReason.IMPLAUSIBLE
-        return EstReason.NONE
+            return _R_IMPLAUSIBLE
+        return _R_NONE

@@ -31,6 +31,20 @@ from .measurement import Measurement
 from .states import EstReason, EstState
 from .vehicle import VehicleParams
 
+# Members bound once: attribute access on an Enum class costs about 0.2 µs, a large part of a step.
+_R_BUS_ERROR = EstReason.BUS_ERROR
+_R_INPUT_INVALID = EstReason.INPUT_INVALID
+_R_INPUT_STALE = EstReason.INPUT_STALE
+_R_LOW_EXCITATION = EstReason.LOW_EXCITATION
+_R_NONE = EstReason.NONE
+_R_STARTUP = EstReason.STARTUP
+_S_ADAPTING = EstState.ADAPTING
+_S_CONVERGED = EstState.CONVERGED
+_S_DEGRADED = EstState.DEGRADED
+_S_FAULT = EstState.FAULT
+_S_HOLD = EstState.HOLD
+_S_INIT = EstState.INIT
+
 
 class Estimator:
     """Law + enable logic + state machine (see the module docstring).
@@ -73,8 +87,8 @@ class Estimator:
 
     def _init_outputs(self) -> None:
         self._started = False
-        self.state = EstState.INIT
-        self.reason = EstReason.STARTUP
+        self.state = _S_INIT
+        self.reason = _R_STARTUP
         self.c_hat = self.law.c_hat
         self.compensated_torque_nm = 0.0
         self.excitation = 0.0
@@ -95,29 +109,29 @@ class Estimator:
                 self._started = True
             else:
                 law.step(m, dt_s, False)
-                self.state = EstState.INIT
-                self.reason = EstReason.STARTUP
+                self.state = _S_INIT
+                self.reason = _R_STARTUP
                 self._publish(m)
                 return
         reason = self.enable.update(m, dt_s, inputs_valid, inputs_fresh)
-        if reason is EstReason.INPUT_STALE or reason is EstReason.INPUT_INVALID:
+        if reason is _R_INPUT_STALE or reason is _R_INPUT_INVALID:
             law.step(m, dt_s, False)
-            self.state = EstState.FAULT
+            self.state = _S_FAULT
         elif not bus_ok:
             law.step(m, dt_s, False)
-            self.state = EstState.DEGRADED
-            reason = EstReason.BUS_ERROR
-        elif reason is not EstReason.NONE:
+            self.state = _S_DEGRADED
+            reason = _R_BUS_ERROR
+        elif reason is not _R_NONE:
             law.step(m, dt_s, False)
-            self.state = EstState.HOLD
+            self.state = _S_HOLD
         else:
             law.step(m, dt_s, True)
             if law.updated:
-                self.state = EstState.CONVERGED if law.converged else EstState.ADAPTING
+                self.state = _S_CONVERGED if law.converged else _S_ADAPTING
                 self.adapting_steps += 1
             else:
-                self.state = EstState.HOLD
-                reason = EstReason.LOW_EXCITATION
+                self.state = _S_HOLD
+                reason = _R_LOW_EXCITATION
         self.reason = reason
         self._publish(m)
 

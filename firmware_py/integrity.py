@@ -76,6 +76,14 @@ class IntegrityProfile:
 
         return check
 
+    def linear_form(self, arbitration_id: int, is_extended: bool, keep: bytes) -> LinearChecksum | None:
+        """Optionally, the checksum as a linear code over the payload read as a little-endian integer.
+
+        The generated decoders and encoders hold that integer already and inline the table
+        lookups of a `LinearChecksum`; None (the default) makes them call `checker`'s function.
+        """
+        return None
+
 
 class Crc8J1850Profile(IntegrityProfile):
     """The project's own profile, ``torquecomp-crc8`` (see the module docstring)."""
@@ -119,6 +127,77 @@ class Crc8J1850Profile(IntegrityProfile):
             return crc ^ 0xFF
 
         return check
+
+    def linear_form(self, arbitration_id: int, is_extended: bool, keep: bytes) -> LinearChecksum | None:
+        """The CRC as a sum of per-position tables, two payload bytes per lookup.
+
+        A CRC register is linear over GF(2) in (initial value, data), so for a payload of fixed
+        length n the CRC is K ⊕ T₀[x₀] ⊕ T₁[x₁] ⊕ …, K the CRC of n zero bytes after the identifier
+        (final XOR included) and Tⱼ the contribution of byte pair j from a zero register; the
+        lookups are independent, not chained. The tables depend only on n (shared by all
+        messages of that length); `checker`'s byte-wise function is the reference it is tested
+        against.
+        """
+        n = len(keep)
+        constant = self.checker(arbitration_id, is_extended, keep)(bytes(n))
+        return LinearChecksum(constant, int.from_bytes(keep, "little"), _j1850_pair_tables(n))
+
+
+class LinearChecksum:
+    """A checksum c(x) = constant ⊕ T₀[x₀] ⊕ T₁[x₁] ⊕ …, xⱼ = bits 16j..16j+15 of x = payload & keep.
+
+    x is the payload as a little-endian integer with the checksum field masked out (`keep`).
+    """
+
+    __slots__ = ("constant", "keep", "tables")
+
+    def __init__(self, constant: int, keep: int, tables: tuple[tuple[int, ...], ...]) -> None:
+        self.constant = constant
+        self.keep = keep
+        self.tables = tables
+
+    def __call__(self, le: int) -> int:
+        x = le & self.keep
+        crc = self.constant
+        for table in self.tables:
+            crc ^= table[x & 0xFFFF]
+            x >>= 16
+        return crc
+
+    def expression(self, le: str, table_names: list[str]) -> str:
+        """Python source of the checksum of the integer named `le`, the tables named `table_names`."""
+        terms = [str(self.constant)]
+        for j, name in enumerate(table_names):
+            shifted = f"({le} >> {16 * j})" if j else le
+            terms.append(f"{name}[{shifted} & {(self.keep >> (16 * j)) & 0xFFFF}]")
+        return " ^ ".join(terms)
+
+
+_PAIR_TABLES: dict[int, tuple[tuple[int, ...], ...]] = {}
+
+
+def _j1850_pair_tables(n: int) -> tuple[tuple[int, ...], ...]:
+    """For an n-byte payload: table j maps bytes 2j (low) and 2j+1 (high) to their CRC share."""
+    cached = _PAIR_TABLES.get(n)
+    if cached is not None:
+        return cached
+    table = _J1850_TABLE
+
+    def share(position: int, byte: int) -> int:
+        crc = table[byte]  # zero register: the byte enters as is
+        for _ in range(n - 1 - position):
+            crc = table[crc]
+        return crc
+
+    single = [[share(i, b) for b in range(256)] for i in range(n)]
+    pairs = []
+    for j in range((n + 1) // 2):
+        lo = single[2 * j]
+        hi = single[2 * j + 1] if 2 * j + 1 < n else [0] * 256
+        pairs.append(tuple(lo[v & 0xFF] ^ hi[v >> 8] for v in range(65536)))
+    result = tuple(pairs)
+    _PAIR_TABLES[n] = result
+    return result
 
 
 class NibbleSumProfile(IntegrityProfile):

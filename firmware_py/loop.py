@@ -149,7 +149,9 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
     schedule: Schedule | None = None
     jumps = 0
     step = loop.step
-    receive = loop.codec.decode
+    # `FrameCodec.decode` without its call layer (a replay's hot loop)
+    decoder_of = loop.codec.decoders.get
+    unknown = loop.codec.count_unknown
     for t_s, key, data in frames:
         if schedule is None:
             schedule = Schedule(t_s, period)
@@ -169,7 +171,11 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
         elif t_s < next_s - period - MAX_LOG_GAP_S:
             schedule = Schedule(t_s, period)
             jumps += 1
-        receive(key, data, t_s)
+        decoder = decoder_of(key)
+        if decoder is None:
+            unknown()
+        else:
+            decoder(data, t_s)
     if schedule is not None:
         step(schedule.next_s)
     return jumps

@@ -64,3 +64,33 @@ def test_maker_specific_profile_can_be_registered() -> None:
     assert profile.next_counter(3, 4) == 1
     with pytest.raises(KeyError):
         get_profile("no-such-profile")
+
+
+@pytest.mark.parametrize("length", [1, 2, 3, 5, 7, 8])
+@pytest.mark.parametrize("extended", [False, True])
+def test_crc8_linear_form_equals_the_bytewise_crc(length: int, extended: bool) -> None:
+    # the generated decoders and encoders inline the linear form; it must be the same CRC
+    import random
+
+    rng = random.Random(f"{length}/{extended}")
+    profile = get_profile("torquecomp-crc8")
+    for _ in range(20):
+        arbitration_id = rng.getrandbits(29 if extended else 11)
+        keep = bytes(rng.choice((0xFF, 0x00, 0x0F, 0xF0)) for _ in range(length))
+        linear = profile.linear_form(arbitration_id, extended, keep)
+        assert linear is not None
+        names = [f"t{j}" for j in range(len(linear.tables))]
+        inline = eval(  # the exact source the code generator emits
+            "lambda le: " + linear.expression("le", names), dict(zip(names, linear.tables, strict=True))
+        )
+        for _ in range(200):
+            data = bytes(rng.getrandbits(8) for _ in range(length))
+            expected = profile.checksum(arbitration_id, extended, data, keep)
+            le = int.from_bytes(data, "little")
+            assert linear(le) == expected
+            assert inline(le) == expected
+
+
+def test_profiles_without_a_linear_form_fall_back_to_bytes() -> None:
+    for name in ("nibble-sum", "id-sum", "none"):
+        assert get_profile(name).linear_form(0x100, False, b"\xff" * 8) is None
