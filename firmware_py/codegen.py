@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from .integrity import IntegrityProfile, LinearChecksum
-from .measurement import Measurement
+from .measurement import SAMPLE_TIMES, Measurement
 
 if TYPE_CHECKING:
     from .codec import OutputRecord, RxMessage, TxMessage
@@ -138,6 +138,9 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             "    m.engine_torque_nominal_nm = m.engine_torque_indicated_nm + m.isg_torque_nm"
             " - m.engine_torque_friction_nm"
         )
+    for attribute, prefix in SAMPLE_TIMES.items():
+        if any(f.quantity.startswith(prefix) for f in rx.fields):
+            emit(f"    m.{attribute} = t_s")
     emit("    m.t_s = t_s")
     emit("    rx.accepted += 1")
     emit("    rx.last_rx_s = t_s")

@@ -7,6 +7,8 @@ laws read it; nothing on the hot path allocates a new one.
 
 from __future__ import annotations
 
+import math
+
 # Engine-clutch states as the hybrid controller reports them (DBC enumeration
 # HCU_1.EngClutchState and the mapping's `engine_clutch_state`).
 CLUTCH_OPEN = 0
@@ -41,6 +43,10 @@ INTEGER_QUANTITIES = frozenset(
 )
 
 
+#: Sample-time attributes: quantity prefix -> attribute written by the codec with the frame's time.
+SAMPLE_TIMES: dict[str, str] = {"motor_speed_t_s": "motor_speed_", "wheel_speed_t_s": "wheel_speed_"}
+
+
 class Measurement:
     """Latest accepted value of each quantity, SI units, updated in place.
 
@@ -61,9 +67,13 @@ class Measurement:
         wheel_speed_*_rad_s: wheel speeds (fl, fr, rl, rr), rad/s.
         engine_clutch_state: int, one of CLUTCH_OPEN/SLIPPING/LOCKED/FAULT.
         t_s: timestamp of the latest accepted frame, s (clock of the loop).
+        motor_speed_t_s, wheel_speed_t_s: receive time of the frame that carried the motor speed,
+            and of the latest frame that carried a wheel speed, s (clock of the loop); NaN when
+            unknown (signals not from frames, as on the ideal tier). Different ECUs sample at
+            different instants; the default law uses the difference to align the two speeds.
     """
 
-    __slots__ = (*QUANTITY_UNITS, "t_s")
+    __slots__ = (*QUANTITY_UNITS, *SAMPLE_TIMES, "t_s")
 
     def __init__(self) -> None:
         self.reset()
@@ -72,6 +82,8 @@ class Measurement:
         """Zero every quantity (the state before any frame has arrived)."""
         for name in QUANTITY_UNITS:
             setattr(self, name, 0 if name in INTEGER_QUANTITIES else 0.0)
+        for name in SAMPLE_TIMES:
+            setattr(self, name, math.nan)
         self.t_s = 0.0
 
     # Declarations for type checkers; values are set in reset().
@@ -92,4 +104,6 @@ class Measurement:
     wheel_speed_rl_rad_s: float
     wheel_speed_rr_rad_s: float
     engine_clutch_state: int
+    motor_speed_t_s: float
+    wheel_speed_t_s: float
     t_s: float

@@ -321,3 +321,16 @@ def test_other_vehicle_outputs_round_trip(other_codec: FrameCodec) -> None:
     assert decoded["Mode"] == 3
     # The nibble checksum of the other vehicle verifies.
     assert tx.profile.checksum(tx.arbitration_id, False, data, tx.keep) == data[7] & 0x0F
+
+
+def test_speed_frames_record_their_receive_times(codec: FrameCodec, build_frame) -> None:
+    m = codec.measurement
+    assert math.isnan(m.motor_speed_t_s) and math.isnan(m.wheel_speed_t_s)  # unknown until a frame
+    codec.decode(*build_frame("MOT_1", {"MotSpeed": 3000.0}, 0), 1.004)
+    codec.decode(*build_frame("ABS_1", {"WhlSpdFL": 50.0, "WhlSpdFR": 50.0}, 0), 1.0015)
+    codec.decode(*build_frame("ENG_1", {"EngSpeed": 3000.0}, 0), 1.009)
+    assert (m.motor_speed_t_s, m.wheel_speed_t_s) == (1.004, 1.0015)
+    # a rejected frame does not move its time
+    key, data = build_frame("ABS_1", {"WhlSpdFL": 50.0}, 1, corrupt=True)
+    assert not codec.decode(key, data, 1.0115)
+    assert m.wheel_speed_t_s == 1.0015

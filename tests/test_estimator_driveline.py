@@ -22,7 +22,10 @@ from firmware_py.vehicle import VehicleParams
 
 VEHICLE = VehicleParams()
 #: Law parameters matching the synthetic plant (it has no mesh loss and no gear-set inertia).
-SYNTHETIC_LAW = FilteredRlsParams(mesh_efficiencies=(), gearset_inertia_kg_m2=0.0, prior_time_s=0.02)
+#: Its torques are smooth (no 10 ms command steps), so no motor-torque lead either.
+SYNTHETIC_LAW = FilteredRlsParams(
+    mesh_efficiencies=(), gearset_inertia_kg_m2=0.0, prior_time_s=0.02, motor_torque_lead_s=0.0
+)
 LOCK_WINDOWS = ((2.0, 12.0), (16.0, 26.0), (30.0, 40.0))
 
 

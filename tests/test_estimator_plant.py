@@ -6,6 +6,8 @@ same behaviour on the self-contained synthetic driveline. docs/laws.md reports t
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 pytest.importorskip("vcan_sim.scenarios")
@@ -66,23 +68,33 @@ def test_engine_never_locked_c_hat_stays_at_c0(scenario: str) -> None:
         assert est.adapting_steps == 0 and est.adapt_periods == 0
 
 
-def production_run(c_true: float, c0: float, seed: int, law: str) -> float:
-    """vcan_sim's frames (default noise, ECU phases, jitter) through the codec and the real loop."""
+def production_run(c_true: float, c0: float, seed: int, law: str) -> tuple[float, float]:
+    """vcan_sim's frames (default noise, ECU phases, jitter) through the codec and the real loop.
+
+    Returns the final Ĉ and the law's own standard uncertainty of it (inf for the paper's law).
+    """
     sim = build_simulation(ScenarioConfig("paper", c_true=CProfile(c_true, c_true, 60.0)))
     stream = FrameStream(sim, build_packers(load_database()), BusConfig(seed=seed))
     config = with_estimator_overrides(load_config(default_config_path()), law, c0)
     comp = build_compensator(config, NullSink())
     replay_frames(comp.loop, ((t_us * 1e-6, cid, data) for t_us, cid, data in stream.frames(60.0)))
-    return comp.estimator.c_hat
+    return comp.estimator.c_hat, getattr(comp.estimator.law, "uncertainty", math.inf)
 
 
 @pytest.mark.parametrize(("c_true", "c0", "seed"), [(0.77, 1.0, 1), (1.0, 0.77, 10)])
 def test_production_tier_paper_scenario(c_true: float, c0: float, seed: int) -> None:
-    """Two fixed, deterministic regression points (well inside the spread docs/laws.md reports)."""
-    default = production_run(c_true, c0, seed, DEFAULT_LAW)
-    paper = production_run(c_true, c0, seed, PAPER_LAW)
-    print(
-        f"C {c_true} seed {seed}: default |err| {abs(default - c_true):.4f}, paper {abs(paper - c_true):.4f}"
-    )
-    assert abs(default - c_true) <= 0.005
-    assert abs(paper - c_true) > abs(default - c_true)
+    """Two fixed, deterministic end-to-end points on the production tier.
+
+    One run's error is a draw from a spread of about 0.007 (σ, docs/laws.md), so a single run is
+    held to the production worst-case target (0.01) and to three times the uncertainty the law
+    itself reports, and must beat the paper's law; the median over many seeds is the accuracy
+    bench's business (`torquecomp bench accuracy`).
+    """
+    default, sigma = production_run(c_true, c0, seed, DEFAULT_LAW)
+    paper, _ = production_run(c_true, c0, seed, PAPER_LAW)
+    error = abs(default - c_true)
+    paper_error = abs(paper - c_true)
+    print(f"C {c_true} seed {seed}: default |err| {error:.4f} (σ {sigma:.4f}), paper {paper_error:.4f}")
+    assert error <= 0.01
+    assert error <= 3.0 * sigma
+    assert paper_error > error

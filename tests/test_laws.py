@@ -190,3 +190,67 @@ def test_reset_validates_c0(name: str) -> None:
     for bad in (0.1, 3.0, math.nan):
         with pytest.raises(ValueError, match="c0"):
             law.reset(bad)
+
+
+def test_lead_kernel_is_the_kernel_evaluated_later() -> None:
+    # Σ out_j b_j(τ) must equal scale · Σ c_m b_m(τ + d), b_m(τ) = τᵐ/m! e^(-τ) (a = 1)
+    from array import array
+
+    from firmware_py.laws.filtered_rls import _lead_kernel
+
+    def b(m: int, tau: float) -> float:
+        return tau**m / math.factorial(m) * math.exp(-tau)
+
+    c = [0.3, -1.2, 0.0, 2.5, -0.7, 1.1, 0.4]
+    out = array("d", [0.0] * len(c))
+    _lead_kernel(out, c, 0.35, 2.0)
+    for tau in (0.0, 0.1, 0.9, 3.0, 7.5):
+        shifted = 2.0 * sum(cm * b(m, tau + 0.35) for m, cm in enumerate(c))
+        assert sum(o * b(j, tau) for j, o in enumerate(out)) == pytest.approx(shifted, rel=1e-12, abs=1e-15)
+
+
+def test_timing_prior_follows_the_frames_receive_times() -> None:
+    # The synthetic plant has no sampling offset (the data say δ = 0); frame times that say the
+    # wheel speeds were sampled 4 ms before the motor speed pull δ towards +4 ms, and -4 ms the
+    # other way; without frame times (NaN) the prior stays at 0.
+    from test_estimator_driveline import SYNTHETIC_LAW, SyntheticDriveline
+
+    from firmware_py.estimator import Estimator
+
+    delays = {}
+    for d in (None, 0.004, -0.004):
+        est = Estimator(VEHICLE, EstimatorParams(c0=1.0), SYNTHETIC_LAW)
+        for t, m in SyntheticDriveline(0.85).run():
+            if d is not None:
+                m.motor_speed_t_s = t
+                m.wheel_speed_t_s = t - d
+            est.step(m, 0.01, True, True, True)
+        law = est.law
+        assert isinstance(law, FilteredRlsLaw)
+        delays[d] = law.delay_s
+        assert est.c_hat == pytest.approx(0.85, abs=0.002)
+    assert abs(delays[None]) < 0.0005
+    assert 0.0015 < delays[0.004] < 0.004
+    assert -0.004 < delays[-0.004] < -0.0015
+
+
+def test_mesh_loss_follows_the_shaft_torque_not_the_input_torque() -> None:
+    # +20 N·m in, but the speeds rise by 2 rad/s per 10 ms: the inertia takes about 41 N·m,
+    # so the shaft carries torque back into the gearbox and the loss is η, not 2 - η.
+    law = FilteredRlsLaw(VEHICLE, FilteredRlsParams(mesh_efficiencies=(0.9,) * 6))
+    m = Measurement()
+    m.gear = 3
+    m.engine_torque_nominal_nm = 10.0
+    m.motor_torque_nm = 10.0
+    speed = 200.0
+    for k in range(5):
+        m.engine_speed_rad_s = m.motor_speed_rad_s = speed + 2.0 * k
+        it = VEHICLE.gear_ratio(3)
+        m.wheel_speed_fl_rad_s = m.wheel_speed_fr_rad_s = m.motor_speed_rad_s / (
+            it * VEHICLE.final_drive_ratio
+        )
+        law.step(m, 0.01, True)
+    assert law._kappa == pytest.approx(0.9)
+    for _ in range(3):  # steady speed: the shaft takes the input torque, loss 2 - η
+        law.step(m, 0.01, True)
+    assert law._kappa == pytest.approx(1.1)

@@ -5,9 +5,11 @@ Model (eq. 5 with the shaft damping, the gearbox mesh loss and the gear-set iner
     C T'_e_net = κ T_o / i_t - T_m + dL/dt,   L = J_e1 ω_e + (J_c + J_m + J_g/i_t²) ω_t
     dT_o/dt    = k_o θ' + c_o θ'',            θ' = ω_t/i_t - i_f ω_w
 
-with κ = 1 + (1 - η) sign(T_o) the mesh loss at the gearbox output. Both sides go through the same
-band-pass H(s) = sᵖ F(s), F(s) = aⁿ/(s+a)ⁿ. Integrating by parts moves every derivative onto the
-filter's kernel, so nothing measured is differentiated or integrated::
+with κ = 1 + (1 - η) sign(T_o) the mesh loss at the gearbox output; the sign of T_o is that of the
+input torque Ĉ T' + T_m less the inertia torque dL/dt (a backward difference), with hysteresis.
+Both sides go through the same band-pass H(s) = sᵖ F(s), F(s) = aⁿ/(s+a)ⁿ. Integrating by parts
+moves every derivative onto the filter's kernel, so nothing measured is differentiated or
+integrated::
 
     C sᵖF[T'] = (k_o sᵖ⁻¹F[κθ'] + c_o sᵖF[κθ']) / i_t - sᵖF[T_m] + sᵖ⁺¹F[L]  (+ δ ζ)
 
@@ -19,13 +21,16 @@ responses span the same functions (`cascade_coefficients` gives the change of ba
 
 δ ζ, ζ = (k_o/i_t²) sᵖF[ω_t], is the error a relative delay δ between the motor-speed and the
 wheel-speed samples (different ECUs, different sampling instants) puts into the twist rate; δ is
-estimated with C (its regressor is in quadrature with C's, so it costs little).
+estimated with C (its regressor is in quadrature with C's, so it costs little). Its prior is
+centred on the relative receive time of the two speeds' frames when the codec supplies the frames'
+times (`Measurement.motor_speed_t_s`, `wheel_speed_t_s`), and on 0 otherwise; the prior does not
+decay with the forgetting.
 
 Every enabled stretch starts its filters from zero on the signals' changes since its first sample.
 What the filters cannot know about the time before (the initial acceleration and twist rate, the
-first sample's noise) enters as two known transient shapes (the filters' step responses) with
-unknown amplitudes; they are estimated over the stretch and eliminated (Schur complement), so no
-warm-up time is thrown away.
+first sample's noise) enters as two known transient shapes (the filters' step responses, the
+same for every stretch and therefore tabulated) with unknown amplitudes; they are estimated over
+the stretch and eliminated (Schur complement), so no warm-up time is thrown away.
 
 [C, δ] is the weighted least-squares solution over all stretches; Ĉ is projected onto
 [c_min, c_max]. Samples are weighted by the inverse of the predicted noise variance of the
@@ -54,10 +59,15 @@ _BANK_TM = 1  # ΔT_m
 _BANK_TH = 2  # κ θ' (twist rate, not differenced)
 _BANK_L = 3  # ΔL (angular momentum of the input side)
 _BANK_WT = 4  # Δω_t (gearbox input speed)
-_BANK_STEP = 5  # unit step since the stretch's first sample
-_BANKS = 6
+_BANKS = 5
+# (The unit step since the stretch's first sample, whose filtered values are the two transient
+# shapes, needs no bank: it is the same for every stretch, so its values are tabulated.)
 #: Input torque (Ĉ T' + T_m) beyond which the sign of the shaft torque is taken as known, N·m.
 _SIGN_HYSTERESIS_NM = 5.0
+#: Time constant of the measured relative sample time of motor and wheel speeds, s.
+_TIMING_TIME_S = 2.0
+#: A relative sample time beyond this is not a timing offset (stale frame), s.
+_MAX_TIMING_S = 0.05
 
 
 def kernel_coefficients(n: int, q: int) -> list[float]:
@@ -113,6 +123,19 @@ def cascade_coefficients(c: Sequence[float], x: float) -> list[float]:
     return d
 
 
+def _lead_kernel(out: array[float], c: Sequence[float], ad: float, scale: float) -> None:
+    """`out` = scale · Σₘ cₘ bₘ(τ + d) in the basis bₘ(τ), ad = a·d (the kernel advanced by d)."""
+    n = len(c)
+    for j in range(n):
+        acc = 0.0
+        term = 1.0
+        for m in range(j, n):
+            if m > j:
+                term *= ad / (m - j)
+            acc += c[m] * term
+        out[j] = scale * math.exp(-ad) * acc
+
+
 class FilteredRlsLaw(Law):
     """See the module docstring.
 
@@ -130,7 +153,10 @@ class FilteredRlsLaw(Law):
         "_cl",
         "_cth",
         "_cx",
+        "_cxm",
         "_cxt",
+        "_d_meas",
+        "_dl_prev",
         "_dt",
         "_e_k",
         "_e_kc",
@@ -157,6 +183,8 @@ class FilteredRlsLaw(Law):
         "_n_corr",
         "_phi_ref",
         "_pole",
+        "_prior_d",
+        "_prior_q",
         "_q_p",
         "_q_q",
         "_r_pp",
@@ -164,6 +192,7 @@ class FilteredRlsLaw(Law):
         "_r_qq",
         "_r_ref",
         "_r_ref_q",
+        "_r_ref_q_meas",
         "_res_alpha",
         "_rhs_p",
         "_rhs_q",
@@ -183,10 +212,14 @@ class FilteredRlsLaw(Law):
         "_s_q2",
         "_s_qq",
         "_s_qz",
+        "_shape1",
+        "_shape2",
+        "_sign_hysteresis",
         "_sk_cqm",
         "_steps",
         "_stretch_valid",
         "_timing",
+        "_timing_alpha",
         "_tm0",
         "_w",
         "_w_ref",
@@ -222,6 +255,7 @@ class FilteredRlsLaw(Law):
         self._s = array("d", bytes(8 * n * _BANKS))
         self._cx = array("d", bytes(8 * n))
         self._cxt = array("d", bytes(8 * n))
+        self._cxm = array("d", bytes(8 * n))
         self._cth = array("d", bytes(8 * n))
         self._cl = array("d", bytes(8 * n))
         self._sk_cqm = array("d", bytes(8 * n))
@@ -232,11 +266,16 @@ class FilteredRlsLaw(Law):
         self._stretch_valid = False
         self._gear = 0
         self._dt = 0.0
+        self._dl_prev = 0.0
+        self._sign_hysteresis = _SIGN_HYSTERESIS_NM
         self.delay_s = 0.0
         self.uncertainty = math.inf
         self.information = 0.0
         self.residual = 1.0
         self._m_pp = self._m_pq = self._m_qq = self._rhs_p = self._rhs_q = 0.0
+        self._d_meas = math.nan
+        self._prior_q = 0.0
+        self._prior_d = 0.0
         self._setup_period(0.01)
         self._clear_stretch()
         self._reset_learning()
@@ -262,18 +301,11 @@ class FilteredRlsLaw(Law):
             self._cx[m] = sx * cq[m]
             self._cl[m] = sl * cq1[m]
             self._sk_cqm[m] = sk * cqm[m]
-        # the torques' kernel evaluated at τ + lead: b_m(τ + d) = e^(-ad) Σ_i (ad)^i/i! b_(m-i)(τ)
-        ad = a * p.torque_lead_s
-        for j in range(n):
-            acc = 0.0
-            term = 1.0
-            for m in range(j, n):
-                if m > j:
-                    term *= ad / (m - j)
-                acc += cq[m] * term
-            self._cxt[j] = sx * math.exp(-ad) * acc
+        # the torques' kernels evaluated at τ + lead: b_m(τ + d) = e^(-ad) Σ_i (ad)^i/i! b_(m-i)(τ)
+        _lead_kernel(self._cxt, cq, a * p.torque_lead_s, sx)
+        _lead_kernel(self._cxm, cq, a * p.motor_torque_lead_s, sx)
         # the banks are cascades of identical first-order sections: output coefficients in that basis
-        for vec in (self._cx, self._cl, self._sk_cqm, self._cxt):
+        for vec in (self._cx, self._cl, self._sk_cqm, self._cxt, self._cxm):
             d = cascade_coefficients(list(vec), x)
             for j in range(n):
                 vec[j] = d[j]
@@ -300,6 +332,21 @@ class FilteredRlsLaw(Law):
         rho_k = np.fft.irfft(fk * np.conj(fk), size)[:steps] / self._e_k
         rho_x = np.fft.irfft(fx * np.conj(fx), size)[:steps] / self._e_x
         self._n_corr = float(max(1.0, 1.0 + 2.0 * float(rho_k[1:] @ rho_x[1:])))
+        # the transient shapes (filtered unit step from a stretch's first sample, half weight
+        # there), exactly as the banks would compute them; beyond the table they are below 1e-13
+        # of their peak and taken as zero
+        s5 = [0.5 * self._gain ** (j + 1) for j in range(n)]
+        shape1 = array("d", bytes(8 * steps))
+        shape2 = array("d", bytes(8 * steps))
+        for k in range(steps):
+            u = 1.0
+            for j in range(n):
+                u = self._pole * s5[j] + self._gain * u
+                s5[j] = u
+            shape1[k] = sum(self._cx[i] * s5[i] for i in range(n))
+            shape2[k] = sum(self._cl[i] * s5[i] for i in range(n))
+        self._shape1 = shape1
+        self._shape2 = shape2
         # reference excitation: a sine of excitation_ref_nm at the band's centre
         wc = a * math.sqrt(q / (n - q))
         gain = wc**q * (a * a / (wc * wc + a * a)) ** (0.5 * n)
@@ -312,6 +359,8 @@ class FilteredRlsLaw(Law):
         self._r_ref = self._w_ref * self._phi_ref * self._phi_ref / dt_s
         self._forget_rate = dt_s / p.forgetting_time_s
         self._r_ref_q = self._n_corr / (p.timing_prior_s * p.timing_prior_s)
+        self._r_ref_q_meas = self._n_corr / (p.measured_timing_prior_s * p.measured_timing_prior_s)
+        self._timing_alpha = dt_s / (_TIMING_TIME_S + dt_s)
         self._dt = dt_s
 
     def _noise_variance(self, it: float) -> float:
@@ -338,6 +387,14 @@ class FilteredRlsLaw(Law):
         """Zero the filters and the stretch's sums; gear-dependent coefficients and weight."""
         p = self.params
         v = self.vehicle
+        # the prior on δ for this stretch: the measured relative sample time, if there is one
+        self._observe_timing(m)
+        if self._d_meas == self._d_meas:
+            self._prior_q = self._r_ref_q_meas
+            self._prior_d = self._d_meas
+        else:
+            self._prior_q = self._r_ref_q
+            self._prior_d = 0.0
         n = self._n
         s = self._s
         for i in range(n * _BANKS):
@@ -349,7 +406,6 @@ class FilteredRlsLaw(Law):
         eta = p.mesh_efficiencies[gear - 1] if p.mesh_efficiencies else 1.0
         self._k_pos = 2.0 - eta
         self._k_neg = eta
-        self._kappa = self._k_pos
         self._kzeta = v.output_shaft_stiffness_nm_per_rad / (it * it) if self._timing else 0.0
         self._gear = gear
         self._j_input = self._input_inertia(it)
@@ -358,6 +414,9 @@ class FilteredRlsLaw(Law):
         self._tm0 = m.motor_torque_nm
         self._wt0 = self._ta(m)
         self._l0 = self._momentum(m)
+        self._dl_prev = 0.0
+        t_in = self.c_hat * m.engine_torque_nominal_nm + m.motor_torque_nm
+        self._kappa = self._k_pos if t_in >= 0.0 else self._k_neg
         self._clear_stretch()
         self._running = True
         # first sample: trapezoid half weight (the differenced signals are zero there)
@@ -366,7 +425,6 @@ class FilteredRlsLaw(Law):
         for j in range(n):
             gk *= self._gain
             s[_BANK_TH * n + j] = u_th * gk
-            s[_BANK_STEP * n + j] = 0.5 * gk
 
     def _clear_stretch(self) -> None:
         self._s_pp = self._s_pq = self._s_p1 = self._s_p2 = 0.0
@@ -394,22 +452,40 @@ class FilteredRlsLaw(Law):
         r0 = self.params.prior_time_s * self._r_ref
         self._r_pp = r0
         self._r_pq = 0.0
-        self._r_qq = self._r_ref_q
+        self._r_qq = 0.0
         self._q_p = r0 * self.c_hat
         self._q_q = 0.0
+        self._d_meas = math.nan
+        self._prior_q = self._r_ref_q
+        self._prior_d = 0.0
         self.delay_s = 0.0
         self.residual = 1.0
-        self._m_pp, self._m_pq, self._m_qq = self._r_pp, self._r_pq, self._r_qq
+        self._total_from_history()
         self._update_figures()
+
+    def _total_from_history(self) -> None:
+        """`_m_*`, `_rhs_*` = the history plus the (persistent) prior on δ, no open stretch."""
+        self._m_pp = self._r_pp
+        self._m_pq = self._r_pq
+        self._m_qq = self._r_qq + self._prior_q
+        self._rhs_p = self._q_p
+        self._rhs_q = self._q_q + self._prior_q * self._prior_d
+
+    def _observe_timing(self, m: Measurement) -> None:
+        """Follow the relative sample time of the motor and wheel speeds (their frames' times)."""
+        d = m.motor_speed_t_s - m.wheel_speed_t_s
+        if -_MAX_TIMING_S < d < _MAX_TIMING_S:  # False for NaN: sample times unknown
+            dm = self._d_meas
+            self._d_meas = d if dm != dm else dm + (d - dm) * self._timing_alpha
 
     def _restart(self) -> None:
         """Close the current stretch: fold its information into the history."""
         if self._running and self._stretch_valid and self._solve_stretch():
             self._r_pp = self._m_pp
             self._r_pq = self._m_pq
-            self._r_qq = self._m_qq
+            self._r_qq = self._m_qq - self._prior_q
             self._q_p = self._rhs_p
-            self._q_q = self._rhs_q
+            self._q_q = self._rhs_q - self._prior_q * self._prior_d
         self._running = False
         self._gear = 0
         self._clear_stretch()
@@ -436,28 +512,31 @@ class FilteredRlsLaw(Law):
             return
         n = self._n
         s = self._s
+        self._observe_timing(m)
         x = m.engine_torque_nominal_nm
         tm = m.motor_torque_nm
-        t_in = self.c_hat * x + tm
-        if t_in > _SIGN_HYSTERESIS_NM:
-            self._kappa = self._k_pos
-        elif t_in < -_SIGN_HYSTERESIS_NM:
-            self._kappa = self._k_neg
         wt = self._ta(m)
-        # six banks, each a cascade of n sections y <- r y + (1-r) y_prev (exact sampled kernels)
+        dl = self._j_engine * m.engine_speed_rad_s + self._j_input * wt - self._l0
+        # the mesh loss follows the sign of the shaft torque: input torque minus the inertia
+        # torque dL/dt (backward difference), referred to the gearbox input
+        t_shaft = self.c_hat * x + tm - (dl - self._dl_prev) / dt_s
+        self._dl_prev = dl
+        if t_shaft > self._sign_hysteresis:
+            self._kappa = self._k_pos
+        elif t_shaft < -self._sign_hysteresis:
+            self._kappa = self._k_neg
+        # five banks, each a cascade of n sections y <- r y + (1-r) y_prev (exact sampled kernels)
         r = self._pole
         g = self._gain
         n1 = _BANK_TM * n
         n2 = _BANK_TH * n
         n3 = _BANK_L * n
         n4 = _BANK_WT * n
-        n5 = _BANK_STEP * n
         u0 = x - self._x0
         u1 = tm - self._tm0
         u2 = self._kappa * (wt / it - self._i_f * self.wheels.mean(m))
-        u3 = self._j_engine * m.engine_speed_rad_s + self._j_input * wt - self._l0
+        u3 = dl
         u4 = wt - self._wt0
-        u5 = 1.0
         for j in range(n):
             u0 = r * s[j] + g * u0  # _BANK_X = 0
             s[j] = u0
@@ -469,24 +548,25 @@ class FilteredRlsLaw(Law):
             s[n3 + j] = u3
             u4 = r * s[n4 + j] + g * u4
             s[n4 + j] = u4
-            u5 = r * s[n5 + j] + g * u5
-            s[n5 + j] = u5
         # filtered regressor φ, right side z, timing regressor ζ, the two transient shapes
         cx = self._cx
         cxt = self._cxt
+        cxm = self._cxm
         cl = self._cl
         cth = self._cth
-        phi = z = zeta = g1 = g2 = 0.0
+        phi = z = zeta = 0.0
         for i in range(n):
-            ci = cx[i]
-            ct = cxt[i]
-            phi += ct * s[i]
-            z += cth[i] * s[n2 + i] + cl[i] * s[n3 + i] - ct * s[n1 + i]
-            zeta += ci * s[n4 + i]
-            g1 += ci * s[n5 + i]
-            g2 += cl[i] * s[n5 + i]
+            phi += cxt[i] * s[i]
+            z += cth[i] * s[n2 + i] + cl[i] * s[n3 + i] - cxm[i] * s[n1 + i]
+            zeta += cx[i] * s[n4 + i]
         zeta *= self._kzeta
-        self._steps += 1
+        k = self._steps
+        if k < len(self._shape1):
+            g1 = self._shape1[k]
+            g2 = self._shape2[k]
+        else:
+            g1 = g2 = 0.0
+        self._steps = k + 1
         # excitation figure from the regressor's power
         self._exc_power += (phi * phi - self._exc_power) * self._exc_alpha
         ex = math.sqrt(self._exc_power) / self._phi_ref
@@ -568,14 +648,17 @@ class FilteredRlsLaw(Law):
             return False
         self._m_pp = self._r_pp + a_pp
         self._m_pq = self._r_pq + a_pq
-        self._m_qq = self._r_qq + a_qq
+        self._m_qq = self._r_qq + a_qq + self._prior_q
         if not self._m_pp * self._m_qq - self._m_pq * self._m_pq > 0.0:
             return False
         self._rhs_p = (
             self._q_p + self._s_pz - (p1 * z1 * g22 - (p1 * z2 + p2 * z1) * g12 + p2 * z2 * g11) / det
         )
         self._rhs_q = (
-            self._q_q + self._s_qz - (q1 * z1 * g22 - (q1 * z2 + q2 * z1) * g12 + q2 * z2 * g11) / det
+            self._q_q
+            + self._prior_q * self._prior_d
+            + self._s_qz
+            - (q1 * z1 * g22 - (q1 * z2 + q2 * z1) * g12 + q2 * z2 * g11) / det
         )
         return True
 
@@ -590,7 +673,7 @@ class FilteredRlsLaw(Law):
 
     def export_state(self) -> list[float]:
         if not (self._running and self._stretch_valid and self._solve_stretch()):
-            self._m_pp, self._m_pq, self._m_qq = self._r_pp, self._r_pq, self._r_qq
+            self._total_from_history()
         rq = self._r_ref_q
         rp = self._r_ref
         return [
@@ -620,13 +703,17 @@ class FilteredRlsLaw(Law):
         rp = self._r_ref
         self._r_pp = ipp * rp
         self._r_pq = ipq * math.sqrt(rp * rq)
-        self._r_qq = iqq * rq
+        self._d_meas = math.nan
+        self._prior_q = self._r_ref_q
+        self._prior_d = 0.0
+        self._r_qq = max(0.0, iqq * rq - self._prior_q)  # the saved matrix includes the prior
+        # right sides such that the saved (C, δ) solve the restored equations, prior included
         self._q_p = self._r_pp * c + self._r_pq * delay
-        self._q_q = self._r_pq * c + self._r_qq * delay
+        self._q_q = self._r_pq * c + (self._r_qq + self._prior_q) * delay - self._prior_q * self._prior_d
         self.c_hat = c
         self.delay_s = delay
         self.adapt_periods = int(periods)
         self.residual = residual
         self.converged = False
-        self._m_pp, self._m_pq, self._m_qq = self._r_pp, self._r_pq, self._r_qq
+        self._total_from_history()
         self._update_figures()

@@ -144,11 +144,18 @@ class FilteredRlsParams:
             excitation (figure 1.0), N·m.
         excitation_time_s: time constant of the excitation figure's filter, s.
         residual_time_s: time constant of the residual-power estimate behind the uncertainty, s.
-        torque_lead_s: the torque signals (T'_e_net, T_m) are taken this much later than their
-            samples say, relative to the speeds (a calibration of the torque reports' timing), s.
+        torque_lead_s: the engine torque T'_e_net is taken this much later than its samples say,
+            relative to the speeds (a calibration of the torque report's timing), s.
+        motor_torque_lead_s: the same for the motor torque T_m. A torque commanded every 10 ms
+            that follows its command with a 5 ms lag is, between its samples, ahead of the
+            straight line through them; to first order that is a lead of
+            (T - τ(1 - β))/(1 - β) - T/2 = 1.57 ms (T 10 ms, τ 5 ms, β = e^(-T/τ)), s.
         timing_term: estimate the relative delay δ between the motor-speed and the wheel-speed
             samples with C (they come from different ECUs sampling at different instants).
-        timing_prior_s: prior standard deviation of that delay, s.
+        timing_prior_s: prior standard deviation of that delay around 0 when the frames' times
+            are unknown, s.
+        measured_timing_prior_s: prior standard deviation of δ around the relative receive time
+            of the motor-speed and wheel-speed frames (followed over 2 s), when known, s.
         speed_noise_rad_s: standard noise of one engine/motor/input-shaft speed sample (used for
             the noise-aware weighting across gears), rad/s.
         wheel_noise_rad_s: standard noise of one wheel-speed sample, rad/s.
@@ -167,15 +174,17 @@ class FilteredRlsParams:
     bandwidth_hz: float = 2.5
     filter_order: int = 7
     derivative_order: int = 2
-    forgetting_time_s: float = 40.0
+    forgetting_time_s: float = 25.0
     prior_time_s: float = 0.02
     min_stretch_s: float = 0.5
     excitation_ref_nm: float = 10.0
     excitation_time_s: float = 1.0
     residual_time_s: float = 10.0
     torque_lead_s: float = 0.0
+    motor_torque_lead_s: float = 0.0015
     timing_term: bool = True
     timing_prior_s: float = 0.005
+    measured_timing_prior_s: float = 0.001
     speed_noise_rad_s: float = 0.015
     wheel_noise_rad_s: float = 0.015
     torque_noise_nm: float = 0.05
@@ -198,6 +207,7 @@ class FilteredRlsParams:
             "excitation_time_s",
             "residual_time_s",
             "timing_prior_s",
+            "measured_timing_prior_s",
         ):
             _positive(name, getattr(self, name))
         for name in (
