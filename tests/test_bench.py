@@ -81,3 +81,20 @@ def test_report_fills_the_marked_section(tmp_path, accuracy) -> None:
     readme.write_text("no markers\n")
     result = run_cli("bench", "report", "--results", str(results), "--readme", str(readme))
     assert result.returncode == 2 and "markers" in result.stderr
+
+
+def test_metrics_measure_the_drift_while_held() -> None:
+    from array import array
+
+    from tools.bench.cases import Trajectory, metrics
+
+    # C drifts 1.0 -> 0.9 over 1000 s; Ĉ follows except for a hold from 400 s to 600 s
+    t = array("d", (float(k) for k in range(1001)))
+    c_true = array("d", (1.0 - 1e-4 * k for k in range(1001)))
+    c_hat = array("d", (c_true[k] if not 400 <= k <= 600 else c_true[400] for k in range(1001)))
+    m = metrics(Trajectory(t, c_hat, c_true, 2, 800, 2))
+    assert m["max_drift_while_held_after_settle"] == pytest.approx(0.02, abs=1e-9)
+    assert m["max_error_after_settle"] == pytest.approx(0.02, abs=1e-9)
+    assert m["abs_error"] == 0.0
+    constant = metrics(Trajectory(t, array("d", [0.95] * 1001), array("d", [0.9] * 1001), 0, 0, 1))
+    assert constant["max_drift_while_held_after_settle"] == 0.0

@@ -156,12 +156,34 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
             and r["case"].endswith("ageing")
             and r["max_error_after_settle"] is not None
         ]
+        cyc_ideal = errs("ideal", cycles=True)
+        held = [
+            r["max_drift_while_held_after_settle"]
+            for r in rows
+            if r["law"] == law
+            and r["tier"] == "ideal"
+            and r["case"].endswith("ageing")
+            and r.get("max_drift_while_held_after_settle") is not None
+        ]
+        ageing_ideal = [
+            r["max_error_after_settle"]
+            for r in rows
+            if r["law"] == law
+            and r["tier"] == "ideal"
+            and r["case"].endswith("ageing")
+            and r["max_error_after_settle"] is not None
+        ]
         figures = {
             "ideal_paper_max": max(ideal) if ideal else None,
             "production_paper_median": statistics.median(prod) if prod else None,
             "production_paper_max": max(prod) if prod else None,
             "drive_cycle_max": max(cyc) if cyc else None,
             "ageing_after_300s_max": max(ageing) if ageing else None,
+            # beside the targets (which the bench reads on the production tier): the ideal tier,
+            # and how far C drifted while Ĉ was held for want of data (a floor for the ageing figure)
+            "drive_cycle_max_ideal": max(cyc_ideal) if cyc_ideal else None,
+            "ageing_after_300s_max_ideal": max(ageing_ideal) if ageing_ideal else None,
+            "ageing_drift_while_held_max": max(held) if held else None,
         }
         if law == DEFAULT_LAW:
             figures["met"] = {
@@ -209,6 +231,10 @@ def table(result: dict[str, Any]) -> str:
             f"| {key.replace('_', ' ')} | ≤ {target} | {_fmt(d)} | {_fmt(p)} | "
             f"{'yes' if met else ('no' if d is not None else '-')} |"
         )
+    for key in ("drive_cycle_max_ideal", "ageing_after_300s_max_ideal", "ageing_drift_while_held_max"):
+        if key in v[DEFAULT_LAW]:
+            d, p = v[DEFAULT_LAW][key], v[PAPER_LAW][key]
+            lines.append(f"| {key.replace('_', ' ')} | - | {_fmt(d)} | {_fmt(p)} | - |")
     return "\n".join(lines)
 
 

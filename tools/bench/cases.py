@@ -141,7 +141,8 @@ def run_production(config: Config, run: SimRun, law: str) -> Trajectory:
 
 
 def metrics(traj: Trajectory, settle_s: float = 300.0) -> dict[str, float | None]:
-    """Final error, time to within 1 %, worst error after that, worst error after `settle_s`."""
+    """Final error, time to within 1 %, worst error after that, worst error after `settle_s`, and
+    the largest change of the true C while Ĉ was held after `settle_s`."""
     n = len(traj.c_hat)
     if n == 0:
         return {
@@ -150,10 +151,13 @@ def metrics(traj: Trajectory, settle_s: float = 300.0) -> dict[str, float | None
             "time_to_1pct_s": None,
             "max_error_after_1pct": None,
             "max_error_after_settle": None,
+            "max_drift_while_held_after_settle": None,
         }
     t1 = None
     worst_after = 0.0
     worst_settle = 0.0
+    hold_drift = 0.0
+    held_c_true = traj.c_true[0]  # the true C when Ĉ last moved
     for i in range(n):
         err = abs(traj.c_hat[i] - traj.c_true[i])
         if t1 is None and err <= 0.01 * traj.c_true[i]:
@@ -162,10 +166,20 @@ def metrics(traj: Trajectory, settle_s: float = 300.0) -> dict[str, float | None
             worst_after = err
         if traj.t_s[i] >= settle_s and err > worst_settle:
             worst_settle = err
+        if i and traj.c_hat[i] != traj.c_hat[i - 1]:
+            held_c_true = traj.c_true[i]
+        elif traj.t_s[i] >= settle_s:
+            drift = abs(traj.c_true[i] - held_c_true)
+            if drift > hold_drift:
+                hold_drift = drift
+    settled = traj.t_s[-1] >= settle_s
     return {
         "c_final": traj.c_hat[-1],
         "abs_error": abs(traj.c_hat[-1] - traj.c_true[-1]),
         "time_to_1pct_s": t1,
         "max_error_after_1pct": worst_after if t1 is not None else None,
-        "max_error_after_settle": worst_settle if traj.t_s[-1] >= settle_s else None,
+        "max_error_after_settle": worst_settle if settled else None,
+        # how far the true C moved while Ĉ was held (no data): a floor for any estimator that
+        # holds without information (0 for a constant C)
+        "max_drift_while_held_after_settle": hold_drift if settled else None,
     }

@@ -40,7 +40,7 @@ from vcan_sim.profiles import CProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation, default_duration_s
 from vcan_sim.stream import BusConfig
 
-from .machine import machine_info, save_result
+from .machine import CpuSteal, machine_info, save_result, share_text
 
 FLOOD_FULL_BUS = 0.98  # `flood:LOAD` as a fraction of 1 Mbit/s; 0.98 is about 7,800 frames/s in all
 
@@ -130,6 +130,7 @@ def run_hil(
     daemon_thread = threading.Thread(target=daemon.run, name="daemon", daemon=True)
     daemon_thread.start()
     time.sleep(0.3)  # the daemon is up and listening before the first ECU frame
+    steal = CpuSteal()
     start = time.monotonic()
     if interface == "virtual":
         from vcan_sim.faults import parse_faults
@@ -236,6 +237,7 @@ def run_hil(
         "simulator": sim_stats,
         "targets": {"jitter_ms_p99_max": 1.0, "overruns": 0, "dropped_mapped_frames": 0},
         "machine": machine_info(),
+        "cpu_steal_share": steal.share(),
     }
     if out_dir is not None:
         _write_trajectory(out_dir / "trajectory.csv", comp, probe.t_start)
@@ -277,6 +279,7 @@ def report(r: dict[str, Any]) -> str:
             "| p99 < 1 ms |",
             f"| overruns | {r['overruns']} in {r['steps']} steps | 0 |",
             f"| dropped mapped frames | {r['dropped_mapped_frames']} of {r['mapped_frames_sent']:,} | 0 |",
+            f"| CPU stolen by the hypervisor during the run | {share_text(r.get('cpu_steal_share'))} | |",
         ]
     )
 

@@ -46,6 +46,41 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+class CpuSteal:
+    """Share of CPU time the hypervisor gave to other guests over an interval (Linux /proc/stat).
+
+    A real-time bench on a shared virtual machine is only as good as the CPU it got: `share()`
+    after the run says how much of it was stolen (None where /proc/stat has no steal column).
+    """
+
+    def __init__(self) -> None:
+        self._start = self._read()
+
+    @staticmethod
+    def _read() -> tuple[int, int] | None:
+        try:
+            with open("/proc/stat", encoding="ascii") as f:
+                fields = f.readline().split()
+        except OSError:
+            return None
+        if len(fields) < 9 or fields[0] != "cpu":
+            return None
+        ticks = [int(v) for v in fields[1:9]]  # user nice system idle iowait irq softirq steal
+        return sum(ticks), ticks[7]
+
+    def share(self) -> float | None:
+        """Stolen ticks over all ticks since construction, 0..1."""
+        end = self._read()
+        if self._start is None or end is None or end[0] <= self._start[0]:
+            return None
+        return (end[1] - self._start[1]) / (end[0] - self._start[0])
+
+
+def share_text(value: float | None) -> str:
+    """A share (0..1) as a percentage for the tables; "unknown" for None."""
+    return "unknown" if value is None else f"{value:.1%}"
+
+
 def save_result(path: Path | None, result: dict[str, Any]) -> None:
     """Write a bench's result as one JSON object (no NaN), if a path was given."""
     if path is None:

@@ -32,7 +32,7 @@ from firmware_py.wiring import build_compensator
 
 from .alloc import AllocationProbe, decode_and_step
 from .cases import Case, simulate
-from .machine import machine_info, save_result
+from .machine import CpuSteal, machine_info, save_result, share_text
 
 LONG_LOG_S = 3600.0
 CACHE = Path("build") / "bench"
@@ -90,6 +90,7 @@ def _percentiles(values_ns: list[int]) -> tuple[float, float]:
 
 def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
     path = long_log(duration_s)
+    steal = CpuSteal()
     stats = LogStats()
     start = time.perf_counter()
     frames = list(read_frames(path, stats))
@@ -168,6 +169,7 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
             "replay_1h_s_max": 10.0,
         },
         "machine": machine_info(),
+        "cpu_steal_share": steal.share(),
     }
 
 
@@ -191,6 +193,7 @@ def report(r: dict[str, Any]) -> str:
             f"{r['estimator_step_us_p99']:.1f} µs |",
             f"| steady-state allocation (30,000 periods) | {r['alloc_growth_bytes']} B current, "
             f"{r['alloc_peak_growth_bytes']} B peak growth, {r['gc_collections']} collections |",
+            f"| CPU stolen by the hypervisor during the run | {share_text(r.get('cpu_steal_share'))} |",
         ]
     )
 
