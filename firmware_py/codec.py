@@ -22,7 +22,9 @@ whole and changes no value):
 
 Timeouts are per message: `check_timeouts(now_s)` marks a message stale when no
 frame was accepted for `timeout_multiple` cycle times, counts the event and
-re-synchronises its counter. Each rejection is counted by reason and message.
+re-synchronises its counter; after `late_multiple` cycle times it is only late (`all_current`
+False: the estimator holds, the message still counts as fresh). Each rejection is counted by
+reason and message.
 """
 
 from __future__ import annotations
@@ -202,6 +204,7 @@ class RxMessage:
         "key",
         "last_counter",
         "last_rx_s",
+        "late_s",
         "length",
         "linear",
         "name",
@@ -230,6 +233,7 @@ class RxMessage:
         self.cycle_s = cycle_s
         multiple = rule.timeout_multiple or contract.timeout_multiple
         self.timeout_s = multiple * cycle_s + 1e-6  # exactly `multiple` cycles is still fresh
+        self.late_s = min(contract.late_multiple * cycle_s + 1e-6, self.timeout_s)
         self.profile = profile
         checksum_name = rule.checksum_signal or contract.checksum_signal
         counter_name = rule.counter_signal or contract.counter_signal
@@ -390,6 +394,8 @@ class FrameCodec:
         unknown_frames: frames whose identifier is not mapped (ignored, counted).
         all_fresh: every mapped message has had an accepted frame within its timeout.
         all_valid: every mapped message is fresh and below its counter hysteresis limit.
+        all_current: every mapped message has had an accepted frame within `late_multiple` cycle
+            times (so the measurement holds no sample that a step has already used twice).
     """
 
     def __init__(
@@ -400,6 +406,7 @@ class FrameCodec:
         self.outputs = OutputRecord()
         self.unknown_frames = 0
         self.all_fresh = False
+        self.all_current = False
         self.all_valid = False
         self.timeout_events = 0
         cfg = str(dbc_file or contract.dbc)
@@ -590,11 +597,16 @@ class FrameCodec:
         return False
 
     def check_timeouts(self, now_s: float) -> None:
-        """Update each message's freshness at time `now_s`, s; count fresh-to-stale events."""
+        """Update each message's freshness at time `now_s`, s; count fresh-to-stale events; set
+        `all_fresh`, `all_valid` and `all_current`."""
         fresh_all = True
         valid_all = True
+        current_all = True
         for rx in self._rx_list:
-            if rx.fresh and now_s - rx.last_rx_s > rx.timeout_s:
+            age = now_s - rx.last_rx_s
+            if age > rx.late_s:
+                current_all = False
+            if rx.fresh and age > rx.timeout_s:
                 rx.fresh = False
                 rx.timeouts += 1
                 self.timeout_events += 1
@@ -606,6 +618,7 @@ class FrameCodec:
                 valid_all = False
         self.all_fresh = fresh_all
         self.all_valid = valid_all
+        self.all_current = current_all and fresh_all
 
     # -- hot path: encoding ---------------------------------------------------------------------------
 

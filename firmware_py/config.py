@@ -116,6 +116,9 @@ class ContractConfig:
     checksum_signal: str = "Checksum"
     #: A message times out after this many cycle times without an accepted frame.
     timeout_multiple: float = 10.0
+    #: A message is late after this many cycle times without an accepted frame: the estimator
+    #: holds Ĉ (its last sample would otherwise be used again as if new) until it is current.
+    late_multiple: float = 2.5
     #: Counter hysteresis: +1 per bad counter, -1 per good one, message invalid at this count.
     counter_fail_limit: int = 5
     messages: Mapping[str, MessageRule] = field(default_factory=dict)
@@ -123,6 +126,8 @@ class ContractConfig:
     def __post_init__(self) -> None:
         if self.timeout_multiple < 1.0:
             raise ValueError("timeout_multiple: must be at least 1 (cycle times)")
+        if not 1.0 <= self.late_multiple <= self.timeout_multiple:
+            raise ValueError("late_multiple: must lie in [1, timeout_multiple] (cycle times)")
         if self.counter_fail_limit < 1:
             raise ValueError("counter_fail_limit: must be at least 1")
 

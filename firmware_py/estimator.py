@@ -101,8 +101,21 @@ class Estimator:
         self.enable.reset()
         self._init_outputs()
 
-    def step(self, m: Measurement, dt_s: float, inputs_valid: bool, inputs_fresh: bool, bus_ok: bool) -> None:
-        """One loop period of `dt_s` seconds on the latest measurement `m`."""
+    def step(
+        self,
+        m: Measurement,
+        dt_s: float,
+        inputs_valid: bool,
+        inputs_fresh: bool,
+        bus_ok: bool,
+        inputs_current: bool = True,
+    ) -> None:
+        """One loop period of `dt_s` seconds on the latest measurement `m`.
+
+        `inputs_current` False (a message late but not yet timed out) holds Ĉ with reason
+        INPUT_STALE in state HOLD: the law would otherwise take a sample it has already used for
+        a new one.
+        """
         law = self.law
         if not self._started:
             if inputs_valid and inputs_fresh:
@@ -121,6 +134,10 @@ class Estimator:
             law.step(m, dt_s, False)
             self.state = _S_DEGRADED
             reason = _R_BUS_ERROR
+        elif not inputs_current:
+            law.step(m, dt_s, False)
+            self.state = _S_HOLD
+            reason = _R_INPUT_STALE
         elif reason is not _R_NONE:
             law.step(m, dt_s, False)
             self.state = _S_HOLD

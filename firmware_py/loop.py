@@ -109,6 +109,7 @@ class CompensatorLoop:
             codec.all_valid,
             codec.all_fresh,
             self.bus_ok and not self.bus_error,
+            codec.all_current,
         )
         out = codec.outputs
         out.c_hat = est.c_hat

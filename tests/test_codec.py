@@ -267,6 +267,19 @@ def test_timeouts_per_message(codec: FrameCodec, build_frame) -> None:
     assert codec.all_fresh
 
 
+def test_a_late_message_is_not_current_but_still_fresh(codec: FrameCodec, build_frame) -> None:
+    feed_all(codec, build_frame, t_s=1.0)
+    codec.check_timeouts(1.0 + 0.025)  # late_multiple 2.5 cycles: still current
+    assert codec.all_current and codec.all_fresh
+    codec.check_timeouts(1.0 + 0.026)
+    assert not codec.all_current and codec.all_fresh and codec.all_valid
+    feed_all(codec, build_frame, t_s=1.03, counter=1)
+    codec.check_timeouts(1.031)
+    assert codec.all_current
+    codec.check_timeouts(1.2)  # timed out: neither fresh nor current
+    assert not codec.all_current and not codec.all_fresh
+
+
 def test_rejection_reasons_are_all_reachable() -> None:
     """Each reason named in REJECTION_REASONS is exercised above; keep the list and the tests in step."""
     assert REJECTION_REASONS == ("length", "checksum", "counter", "nan", "range")

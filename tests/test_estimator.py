@@ -45,6 +45,27 @@ def test_init_until_first_valid_fresh_inputs() -> None:
     assert est.state is EstState.FAULT and est.reason is EstReason.INPUT_INVALID
 
 
+def test_late_inputs_hold_c_hat_without_a_fault() -> None:
+    # adapting, then a message is late (not yet timed out): HOLD / INPUT_STALE, Ĉ bit-for-bit held,
+    # and adapting resumes once the inputs are current again
+    est = make()
+    plant = SyntheticDriveline(0.85, duration_s=10.0)
+    held = None
+    seen = set()
+    for t, m in plant.run():
+        current = not (7.0 <= t < 7.5)
+        est.step(m, DT, True, True, True, current)
+        if not current:
+            assert (est.state, est.reason) == (EstState.HOLD, EstReason.INPUT_STALE)
+            held = est.c_hat if held is None else held
+            assert est.c_hat == held
+        seen.add(est.state)
+        if t >= 7.0 and current:
+            assert held is not None
+    assert est.state in (EstState.ADAPTING, EstState.CONVERGED)
+    assert est.c_hat != held
+
+
 def test_state_transitions_over_a_drive() -> None:
     est = make(converged_uncertainty=0.05)
     seen: list[tuple[int, int]] = []

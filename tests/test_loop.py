@@ -158,14 +158,14 @@ def test_steady_state_step_allocates_nothing(shipped_config, paper_log) -> None:
     """100,000 `CompensatorLoop.step` calls (estimator, timeouts, output encoding; decoding excluded).
 
     The measurement record is driven period by period with the values the codec decoded from a
-    real log (assigning existing floats allocates nothing), and the messages are kept fresh by a
-    timeout that never expires, so the step exercises adaptation, not only holding.
+    real log (assigning existing floats allocates nothing), and the messages are kept fresh and
+    current by a timeout and a lateness that never expire, so the step exercises adaptation, not only holding.
     """
     import dataclasses
 
     from firmware_py.measurement import QUANTITY_UNITS
 
-    contract = dataclasses.replace(shipped_config.contract, timeout_multiple=1e9)
+    contract = dataclasses.replace(shipped_config.contract, timeout_multiple=1e9, late_multiple=1e9)
     config = dataclasses.replace(shipped_config, contract=contract)
     comp = build_compensator(config, NullSink())
     names = tuple(QUANTITY_UNITS)

@@ -129,7 +129,7 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
         t_step = period[-1][0] + 0.001
         codec.check_timeouts(t_step)
         t0 = time.perf_counter_ns()
-        est.step(codec.measurement, 0.01, codec.all_valid, codec.all_fresh, True)
+        est.step(codec.measurement, 0.01, codec.all_valid, codec.all_fresh, True, codec.all_current)
         est_ns.append(time.perf_counter_ns() - t0)
     est_adapting = est.adapting_steps / max(1, len(periods_paper))
     est_median, est_p99 = _percentiles(est_ns)
