@@ -33,6 +33,7 @@ from .vehicle import VehicleParams
 
 # Members bound once: attribute access on an Enum class costs about 0.2 µs, a large part of a step.
 _R_BUS_ERROR = EstReason.BUS_ERROR
+_R_CLUTCH_SETTLING = EstReason.CLUTCH_SETTLING
 _R_INPUT_INVALID = EstReason.INPUT_INVALID
 _R_INPUT_STALE = EstReason.INPUT_STALE
 _R_LOW_EXCITATION = EstReason.LOW_EXCITATION
@@ -148,7 +149,7 @@ class Estimator:
                 self.adapting_steps += 1
             else:
                 self.state = _S_HOLD
-                reason = _R_LOW_EXCITATION
+                reason = _R_CLUTCH_SETTLING if law.settling else _R_LOW_EXCITATION
         self.reason = reason
         self._publish(m)
 

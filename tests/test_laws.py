@@ -237,7 +237,7 @@ def test_timing_prior_follows_the_frames_receive_times() -> None:
 def test_mesh_loss_follows_the_shaft_torque_not_the_input_torque() -> None:
     # +20 N·m in, but the speeds rise by 2 rad/s per 10 ms: the inertia takes about 41 N·m,
     # so the shaft carries torque back into the gearbox and the loss is η, not 2 - η.
-    law = FilteredRlsLaw(VEHICLE, FilteredRlsParams(mesh_efficiencies=(0.9,) * 6))
+    law = FilteredRlsLaw(VEHICLE, FilteredRlsParams(mesh_efficiencies=(0.9,) * 6, settle_s=0.0))
     m = Measurement()
     m.gear = 3
     m.engine_torque_nominal_nm = 10.0
@@ -254,3 +254,17 @@ def test_mesh_loss_follows_the_shaft_torque_not_the_input_torque() -> None:
     for _ in range(3):  # steady speed: the shaft takes the input torque, loss 2 - η
         law.step(m, 0.01, True)
     assert law._kappa == pytest.approx(1.1)
+
+
+def test_default_law_waits_settle_s_after_each_enable() -> None:
+    law = FilteredRlsLaw(VEHICLE, FilteredRlsParams(settle_s=0.1))
+    m = Measurement()
+    m.gear = 3
+    for _round in range(2):
+        for _ in range(10):  # 0.1 s at 10 ms: settling, nothing learned, Ĉ untouched
+            law.step(m, 0.01, True)
+            assert law.settling and not law.updated and law.c_hat == law.c0
+        law.step(m, 0.01, True)
+        assert not law.settling
+        law.step(m, 0.01, False)  # disabled: the next enable waits again
+        assert not law.settling

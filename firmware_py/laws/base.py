@@ -68,6 +68,8 @@ class Law:
         converged: True once the law judges Ĉ settled (its own criterion, see each law).
         adapt_periods: number of enabled stretches (adaptation periods) in which Ĉ was updated.
         updated: True when the latest `step` was allowed to move Ĉ.
+        settling: True while the law, though enabled, waits for a transient to ring out (the
+            estimator reports CLUTCH_SETTLING then, not LOW_EXCITATION).
         c0, c_min, c_max, excitation_threshold: from `EstimatorParams`.
     """
 
@@ -82,6 +84,7 @@ class Law:
         "converged_uncertainty",
         "excitation",
         "excitation_threshold",
+        "settling",
         "updated",
         "vehicle",
     )
@@ -107,6 +110,7 @@ class Law:
         self.converged = False
         self.adapt_periods = 0
         self.updated = False
+        self.settling = False
         self._counted = False
 
     # --- interface ------------------------------------------------------------------------------

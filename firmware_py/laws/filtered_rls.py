@@ -212,6 +212,7 @@ class FilteredRlsLaw(Law):
         "_s_q2",
         "_s_qq",
         "_s_qz",
+        "_settle_steps",
         "_shape1",
         "_shape2",
         "_sign_hysteresis",
@@ -223,6 +224,7 @@ class FilteredRlsLaw(Law):
         "_tm0",
         "_w",
         "_w_ref",
+        "_wait",
         "_wt0",
         "_x0",
         "delay_s",
@@ -354,6 +356,8 @@ class FilteredRlsLaw(Law):
         self._exc_alpha = dt_s / (p.excitation_time_s + dt_s)
         self._res_alpha = dt_s / (p.residual_time_s + dt_s)
         self._min_steps = int(p.min_stretch_s / dt_s + 0.5)
+        self._settle_steps = int(p.settle_s / dt_s + 0.5)
+        self._wait = self._settle_steps
         ratios = self.vehicle.gear_ratios
         self._w_ref = 1.0 / self._noise_variance(ratios[(len(ratios) - 1) // 2])
         self._r_ref = self._w_ref * self._phi_ref * self._phi_ref / dt_s
@@ -495,8 +499,18 @@ class FilteredRlsLaw(Law):
         if not enabled:
             if self._running:
                 self._restart()
+            self._wait = self._settle_steps
+            self.settling = False
             self._hold()
             return
+        if not self._running and self._wait > 0:
+            # newly enabled: let the lock jolt ring out before a stretch starts
+            self._wait -= 1
+            self.settling = True
+            self.excitation = 0.0
+            self._mark(False)
+            return
+        self.settling = False
         gear = m.gear
         it = self.vehicle.gear_ratio(gear)
         if dt_s != self._dt:

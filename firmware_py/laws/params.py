@@ -140,6 +140,10 @@ class FilteredRlsParams:
             reference excitation, s.
         min_stretch_s: an enabled stretch must last this long before Ĉ moves (the start
             transient's nuisance parameters need data), s.
+        settle_s: once the enable conditions hold (after `EstimatorParams.min_lock_time_s`), wait
+            this much longer before a stretch starts, s. The lock jolt rings the damper and the
+            shaft for about a second: with no wait an engine restart in 6th gear followed by a
+            73 N·m motor-torque step moved Ĉ by -0.16 for 0.2 s (HWFET, ideal tier).
         excitation_ref_nm: amplitude of a torque sine at the band's centre that counts as full
             excitation (figure 1.0), N·m.
         excitation_time_s: time constant of the excitation figure's filter, s.
@@ -177,6 +181,7 @@ class FilteredRlsParams:
     forgetting_time_s: float = 25.0
     prior_time_s: float = 0.02
     min_stretch_s: float = 0.5
+    settle_s: float = 0.5
     excitation_ref_nm: float = 10.0
     excitation_time_s: float = 1.0
     residual_time_s: float = 10.0
@@ -213,6 +218,7 @@ class FilteredRlsParams:
         for name in (
             "prior_time_s",
             "min_stretch_s",
+            "settle_s",
             "gearset_inertia_kg_m2",
             "clutch_side_engine_inertia_kg_m2",
         ):
