@@ -62,7 +62,7 @@ _BANK_WT = 4  # Δω_t (gearbox input speed)
 _BANKS = 5
 # (The unit step since the stretch's first sample, whose filtered values are the two transient
 # shapes, needs no bank: it is the same for every stretch, so its values are tabulated.)
-#: Input torque (Ĉ T' + T_m) beyond which the sign of the shaft torque is taken as known, N·m.
+#: Shaft torque referred to the input (Ĉ T' + T_m - dL/dt) beyond which its sign counts, N·m.
 _SIGN_HYSTERESIS_NM = 5.0
 #: Time constant of the measured relative sample time of motor and wheel speeds, s.
 _TIMING_TIME_S = 2.0
@@ -215,7 +215,6 @@ class FilteredRlsLaw(Law):
         "_settle_steps",
         "_shape1",
         "_shape2",
-        "_sign_hysteresis",
         "_sk_cqm",
         "_steps",
         "_stretch_valid",
@@ -269,7 +268,6 @@ class FilteredRlsLaw(Law):
         self._gear = 0
         self._dt = 0.0
         self._dl_prev = 0.0
-        self._sign_hysteresis = _SIGN_HYSTERESIS_NM
         self.delay_s = 0.0
         self.uncertainty = math.inf
         self.information = 0.0
@@ -535,9 +533,9 @@ class FilteredRlsLaw(Law):
         # torque dL/dt (backward difference), referred to the gearbox input
         t_shaft = self.c_hat * x + tm - (dl - self._dl_prev) / dt_s
         self._dl_prev = dl
-        if t_shaft > self._sign_hysteresis:
+        if t_shaft > _SIGN_HYSTERESIS_NM:
             self._kappa = self._k_pos
-        elif t_shaft < -self._sign_hysteresis:
+        elif t_shaft < -_SIGN_HYSTERESIS_NM:
             self._kappa = self._k_neg
         # five banks, each a cascade of n sections y <- r y + (1-r) y_prev (exact sampled kernels)
         r = self._pole
