@@ -591,10 +591,9 @@ class FrameCodec:
             return False
         return decoder(data, t_s)
 
-    def count_unknown(self) -> bool:
-        """Count one frame of an unmapped identifier; False (it is not accepted)."""
+    def count_unknown(self) -> None:
+        """Count one frame of an unmapped identifier (ignored)."""
         self.unknown_frames += 1
-        return False
 
     def check_timeouts(self, now_s: float) -> None:
         """Update each message's freshness at time `now_s`, s; count fresh-to-stale events; set
@@ -667,15 +666,3 @@ class FrameCodec:
     def mapped_keys(self) -> tuple[int, ...]:
         """Frame keys of every received message (for kernel filters)."""
         return tuple(self.rx)
-
-
-def _insert(buf: bytearray, field: BitField, value: int) -> None:
-    """Write `value` into `field` of `buf`, whose bits there are zero."""
-    n = len(buf)
-    for bit in range(field.length):
-        if (value >> bit) & 1:
-            pos = field.shift + bit
-            if field.big_endian:
-                buf[n - 1 - pos // 8] |= 1 << (pos % 8)
-            else:
-                buf[pos // 8] |= 1 << (pos % 8)

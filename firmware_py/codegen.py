@@ -18,7 +18,7 @@ from .integrity import IntegrityProfile, LinearChecksum
 from .measurement import SAMPLE_TIMES, Measurement
 
 if TYPE_CHECKING:
-    from .codec import OutputRecord, RxMessage, TxMessage
+    from .codec import BitField, OutputRecord, RxMessage, TxMessage
 
 #: Rejection reasons, in the order they are checked (index = the counter slot in ``rx.rejected``).
 REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
@@ -202,15 +202,13 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
         else:
             emit("    insert(buf, checksum_field, crc)")
     emit("    return buf")
-    from .codec import _insert
-
     namespace: dict[str, Any] = {
         "out": out,
         "tx": tx,
         "buf": tx.buffer,
         "check": tx.check,
         "next_counter": tx.profile.next_counter,
-        "insert": _insert,
+        "insert": insert_field,
         "checksum_field": cf,
     }
     if linear is not None:
@@ -220,3 +218,15 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
     tx.source = source
     encoder: Encoder = namespace["encode"]
     return encoder
+
+
+def insert_field(buf: bytearray, field: BitField, value: int) -> None:
+    """Write `value` into `field` of `buf`, whose bits there are zero."""
+    n = len(buf)
+    for bit in range(field.length):
+        if (value >> bit) & 1:
+            pos = field.shift + bit
+            if field.big_endian:
+                buf[n - 1 - pos // 8] |= 1 << (pos % 8)
+            else:
+                buf[pos // 8] |= 1 << (pos % 8)

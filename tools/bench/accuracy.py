@@ -148,31 +148,21 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
         ideal = errs("ideal", "paper")
         prod = errs("production", "paper")
         cyc = errs("production", cycles=True)
-        ageing = [
-            r["max_error_after_settle"]
-            for r in rows
-            if r["law"] == law
-            and r["tier"] == "production"
-            and r["case"].endswith("ageing")
-            and r["max_error_after_settle"] is not None
-        ]
+
+        def ageing_figure(tier: str, key: str, law: str = law) -> list[float]:
+            return [
+                r[key]
+                for r in rows
+                if r["law"] == law
+                and r["tier"] == tier
+                and r["case"].endswith("ageing")
+                and r.get(key) is not None
+            ]
+
+        ageing = ageing_figure("production", "max_error_after_settle")
         cyc_ideal = errs("ideal", cycles=True)
-        held = [
-            r["max_drift_while_held_after_settle"]
-            for r in rows
-            if r["law"] == law
-            and r["tier"] == "ideal"
-            and r["case"].endswith("ageing")
-            and r.get("max_drift_while_held_after_settle") is not None
-        ]
-        ageing_ideal = [
-            r["max_error_after_settle"]
-            for r in rows
-            if r["law"] == law
-            and r["tier"] == "ideal"
-            and r["case"].endswith("ageing")
-            and r["max_error_after_settle"] is not None
-        ]
+        held = ageing_figure("ideal", "max_drift_while_held_after_settle")
+        ageing_ideal = ageing_figure("ideal", "max_error_after_settle")
         figures = {
             "ideal_paper_max": max(ideal) if ideal else None,
             "production_paper_median": statistics.median(prod) if prod else None,
