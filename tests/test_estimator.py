@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -142,24 +143,25 @@ def test_projection_onto_the_bounds(law: str, c_true: float, bound: str) -> None
     assert values[-1] == (1.4 if bound == "c_max" else 0.6)
 
 
-def test_long_unexcited_stretch_does_not_wind_up() -> None:
-    """Locked for 60 s at constant torque, then excitation: no jump beyond the data's own scatter."""
+@pytest.mark.parametrize("drift", [0.0, 0.001])
+def test_long_unexcited_stretch_does_not_wind_up(drift: float) -> None:
+    """Locked for 48 s at constant torque, then excitation: nothing decays meanwhile (C's random
+    walk is booked when data arrive), and no jump beyond the data's own scatter."""
 
     def torque(t: float) -> float:
         return 60.0 if t < 62.0 else 60.0 + 20.0 * math.sin(2.0 * math.pi * 0.7 * t)
 
     plant = SyntheticDriveline(0.85, duration_s=80.0, torque=torque, lock_windows=((2.0, 12.0), (14.0, 80.0)))
-    est = make()
+    est = Estimator(VEHICLE, EstimatorParams(), dataclasses.replace(SYNTHETIC_LAW, drift_per_sqrt_s=drift))
     law = est.law
     # learn first (the synthetic excitation of the first window), then a long quiet lock
     learn = SyntheticDriveline(0.85, duration_s=12.0)
     for _, m in learn.run():
         est.step(m, DT, True, True, True)
     c_learned = est.c_hat
-    info_learned = law.information  # type: ignore[attr-defined]
     m_quiet = Measurement()
     step_changes = []
-    info_before_excitation = 0.0
+    info_quiet = []
     for t, m in plant.run(m_quiet):
         if t < 14.0:
             continue
@@ -167,12 +169,39 @@ def test_long_unexcited_stretch_does_not_wind_up() -> None:
         est.step(m, DT, True, True, True)
         if t < 62.0:
             assert est.c_hat == c_learned
-            info_before_excitation = law.information  # type: ignore[attr-defined]
+            if t > 20.0:  # locked, the stretch open, no excitation
+                info_quiet.append(law.information)  # type: ignore[attr-defined]
         else:
             step_changes.append(abs(est.c_hat - before))
-    assert info_before_excitation == pytest.approx(info_learned, rel=1e-9)
+    assert min(info_quiet) == max(info_quiet) > 0.0
     assert max(step_changes) < 0.01
     assert abs(est.c_hat - 0.85) < 0.01
+
+
+def test_drift_while_held_is_a_random_walk_and_bounded() -> None:
+    """Held (disabled) after learning: σ(Ĉ)² grows by drift²·dt per step, exactly (the Kalman time
+    update), Ĉ stays, and the growth stops at `drift_max_uncertainty`: no wind-up."""
+    law_params = dataclasses.replace(SYNTHETIC_LAW, drift_per_sqrt_s=0.002, drift_max_uncertainty=0.04)
+    est = Estimator(VEHICLE, EstimatorParams(), law_params)
+    for _, m in SyntheticDriveline(0.85, duration_s=12.0).run():
+        est.step(m, DT, True, True, True)
+    c_learned = est.c_hat
+    m = Measurement()
+    est.step(m, DT, False, True, True)  # closes the stretch into the history
+    law = est.law
+    u0 = law.uncertainty  # type: ignore[attr-defined]
+    assert u0 < 0.04
+    steps = 1000
+    for _ in range(steps):
+        est.step(m, DT, False, True, True)
+    u1 = law.uncertainty  # type: ignore[attr-defined]
+    assert u1**2 == pytest.approx(u0**2 + 0.002**2 * DT * steps, rel=1e-9)
+    assert est.c_hat == c_learned
+    for _ in range(60_000):  # ten more minutes
+        est.step(m, DT, False, True, True)
+    u2 = law.uncertainty  # type: ignore[attr-defined]
+    assert 0.04 <= u2 < math.sqrt(0.04**2 + 0.002**2 * DT)
+    assert est.c_hat == c_learned
 
 
 def test_reset_restarts_from_c0() -> None:

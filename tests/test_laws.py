@@ -268,3 +268,30 @@ def test_default_law_waits_settle_s_after_each_enable() -> None:
         assert not law.settling
         law.step(m, 0.01, False)  # disabled: the next enable waits again
         assert not law.settling
+
+
+def test_timing_term_covers_the_whole_motor_frame() -> None:
+    # The motor ECU's frame (motor speed and motor torque) 10 ms late against the other frames,
+    # and its frame times say so. The synthetic motor torque follows -0.5 T', so its timing
+    # enters C to first order: the delay must shift the motor torque too, not only the speed.
+    import dataclasses
+    from collections import deque
+
+    from test_estimator_driveline import SYNTHETIC_LAW, SyntheticDriveline
+
+    from firmware_py.estimator import Estimator
+
+    errors = {}
+    for covers in (False, True):
+        params = dataclasses.replace(SYNTHETIC_LAW, timing_covers_motor_frame=covers)
+        est = Estimator(VEHICLE, EstimatorParams(c0=1.0), params)
+        late: deque[tuple[float, float]] = deque(maxlen=2)
+        for t, m in SyntheticDriveline(0.85).run():
+            late.append((m.motor_speed_rad_s, m.motor_torque_nm))
+            m.motor_speed_rad_s, m.motor_torque_nm = late[0]
+            m.motor_speed_t_s = t - 0.01 * (len(late) - 1)
+            m.wheel_speed_t_s = t
+            est.step(m, 0.01, True, True, True)
+        errors[covers] = abs(est.c_hat - 0.85)
+    assert errors[True] < 0.001  # 0.0008
+    assert errors[False] > 0.002  # 0.0026

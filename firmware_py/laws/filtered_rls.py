@@ -19,12 +19,12 @@ derivatives at τ = 0, so no differentiation lag and no integration drift. The s
 are computed exactly by a cascade of n identical first-order sections per signal, whose impulse
 responses span the same functions (`cascade_coefficients` gives the change of basis).
 
-δ ζ, ζ = (k_o/i_t²) sᵖF[ω_t], is the error a relative delay δ between the motor-speed and the
-wheel-speed samples (different ECUs, different sampling instants) puts into the twist rate; δ is
-estimated with C (its regressor is in quadrature with C's, so it costs little). Its prior is
-centred on the relative receive time of the two speeds' frames when the codec supplies the frames'
-times (`Measurement.motor_speed_t_s`, `wheel_speed_t_s`), and on 0 otherwise; the prior does not
-decay with the forgetting.
+δ ζ is the error a relative delay δ between the motor ECU's frame and the wheel speeds (different
+ECUs, different sampling instants) puts into the equation: ζ = (k_o/i_t²) sᵖF[ω_t] through the
+twist rate, and (`timing_covers_motor_frame`) - sᵖ⁺¹F[T_m] + J sᵖ⁺²F[ω_t] through the motor torque
+and momentum of the same frame. δ is estimated with C. Its prior is centred on the relative
+receive time of the two speeds' frames when the codec supplies the frames' times
+(`Measurement.motor_speed_t_s`, `wheel_speed_t_s`), and on 0 otherwise; the prior does not decay.
 
 Every enabled stretch starts its filters from zero on the signals' changes since its first sample.
 What the filters cannot know about the time before (the initial acceleration and twist rate, the
@@ -34,9 +34,11 @@ the stretch and eliminated (Schur complement), so no warm-up time is thrown away
 
 [C, δ] is the weighted least-squares solution over all stretches; Ĉ is projected onto
 [c_min, c_max]. Samples are weighted by the inverse of the predicted noise variance of the
-regression in the current gear (sensor noise through the kernels); a sample counts, and forgetting
-runs, only while the excitation figure reaches the threshold, so there is no covariance wind-up
-without excitation. docs/laws.md derives all of it and reports the results.
+regression in the current gear (sensor noise through the kernels); a sample counts only while the
+excitation figure reaches the threshold. The memory is a Kalman time update for a random walk of
+C (`drift_per_sqrt_s`), applied to the history between updates so that Ĉ never moves without
+data, and bounded (`drift_max_uncertainty`): no covariance wind-up. docs/laws.md derives all of it
+and reports the results.
 """
 
 from __future__ import annotations
@@ -151,12 +153,14 @@ class FilteredRlsLaw(Law):
 
     __slots__ = (
         "_cl",
+        "_cl2",
         "_cth",
         "_cx",
         "_cxm",
         "_cxt",
         "_d_meas",
         "_dl_prev",
+        "_drift_pending_s",
         "_dt",
         "_e_k",
         "_e_kc",
@@ -174,6 +178,7 @@ class FilteredRlsLaw(Law):
         "_k_pos",
         "_kappa",
         "_kzeta",
+        "_kzeta_m",
         "_l0",
         "_m_pp",
         "_m_pq",
@@ -185,6 +190,7 @@ class FilteredRlsLaw(Law):
         "_pole",
         "_prior_d",
         "_prior_q",
+        "_q_drift",
         "_q_p",
         "_q_q",
         "_r_pp",
@@ -259,8 +265,11 @@ class FilteredRlsLaw(Law):
         self._cxm = array("d", bytes(8 * n))
         self._cth = array("d", bytes(8 * n))
         self._cl = array("d", bytes(8 * n))
+        self._cl2 = array("d", bytes(8 * n))
         self._sk_cqm = array("d", bytes(8 * n))
         self._timing = p.timing_term
+        self._q_drift = p.drift_per_sqrt_s * p.drift_per_sqrt_s
+        self._drift_pending_s = 0.0
         self._i_f = vehicle.final_drive_ratio
         self._j_engine = vehicle.engine_inertia_kg_m2 - p.clutch_side_engine_inertia_kg_m2
         self._running = False
@@ -294,18 +303,21 @@ class FilteredRlsLaw(Law):
         cq = kernel_coefficients(n, q)
         cq1 = kernel_coefficients(n, q + 1)
         cqm = kernel_coefficients(n, q - 1)
+        cq2 = kernel_coefficients(n, q + 2)
         sx = dt_s * a ** (q + 1)
         sl = dt_s * a ** (q + 2)
+        sl2 = dt_s * a ** (q + 3)
         sk = dt_s * a**q
         for m in range(n):
             self._cx[m] = sx * cq[m]
             self._cl[m] = sl * cq1[m]
+            self._cl2[m] = sl2 * cq2[m]
             self._sk_cqm[m] = sk * cqm[m]
         # the torques' kernels evaluated at τ + lead: b_m(τ + d) = e^(-ad) Σ_i (ad)^i/i! b_(m-i)(τ)
         _lead_kernel(self._cxt, cq, a * p.torque_lead_s, sx)
         _lead_kernel(self._cxm, cq, a * p.motor_torque_lead_s, sx)
         # the banks are cascades of identical first-order sections: output coefficients in that basis
-        for vec in (self._cx, self._cl, self._sk_cqm, self._cxt, self._cxm):
+        for vec in (self._cx, self._cl, self._cl2, self._sk_cqm, self._cxt, self._cxm):
             d = cascade_coefficients(list(vec), x)
             for j in range(n):
                 vec[j] = d[j]
@@ -409,6 +421,7 @@ class FilteredRlsLaw(Law):
         self._k_pos = 2.0 - eta
         self._k_neg = eta
         self._kzeta = v.output_shaft_stiffness_nm_per_rad / (it * it) if self._timing else 0.0
+        self._kzeta_m = 1.0 if self._timing and p.timing_covers_motor_frame else 0.0
         self._gear = gear
         self._j_input = self._input_inertia(it)
         self._w = 1.0 / self._noise_variance(it)
@@ -460,6 +473,7 @@ class FilteredRlsLaw(Law):
         self._d_meas = math.nan
         self._prior_q = self._r_ref_q
         self._prior_d = 0.0
+        self._drift_pending_s = 0.0
         self.delay_s = 0.0
         self.residual = 1.0
         self._total_from_history()
@@ -492,11 +506,44 @@ class FilteredRlsLaw(Law):
         self._gear = 0
         self._clear_stretch()
 
+    def _drift(self) -> None:
+        """Kalman time update of the history for C's random walk over the pending time.
+
+        P_CC grows by q·t (q = drift², in true variance: the information matrix is scaled by the
+        noise correlation length and the residual power): with M the history's information and
+        c its C column, M' = M - k c cᵀ and y' = y - k c y_C, k = q_M t / (1 + q_M t M_CC)
+        (Woodbury), which leaves the history's solution (Ĉ, δ) exactly where it was. Only the
+        history drifts, and only between updates, so Ĉ never moves without data."""
+        t = self._drift_pending_s
+        self._drift_pending_s = 0.0
+        if not self.uncertainty < self.params.drift_max_uncertainty:  # also inf/NaN
+            return
+        res = self.residual if self.residual > 1.0 else 1.0
+        qt = self._q_drift * t / (self._n_corr * res)
+        rpp = self._r_pp
+        rpq = self._r_pq
+        k = qt / (1.0 + qt * rpp)
+        yc = self._q_p
+        self._r_pp = rpp - k * rpp * rpp
+        self._r_pq = rpq - k * rpp * rpq
+        self._r_qq -= k * rpq * rpq
+        self._q_p = yc - k * rpp * yc
+        self._q_q -= k * rpq * yc
+
+    def _drift_held(self) -> None:
+        """No stretch open: the history drifts now, and the figures show it."""
+        if self._q_drift > 0.0:
+            self._drift()
+            self._total_from_history()
+            self._update_figures()
+
     def step(self, m: Measurement, dt_s: float, enabled: bool) -> None:
         check_dt(dt_s)
+        self._drift_pending_s += dt_s
         if not enabled:
             if self._running:
                 self._restart()
+            self._drift_held()
             self._wait = self._settle_steps
             self.settling = False
             self._hold()
@@ -504,6 +551,7 @@ class FilteredRlsLaw(Law):
         if not self._running and self._wait > 0:
             # newly enabled: let the lock jolt ring out before a stretch starts
             self._wait -= 1
+            self._drift_held()
             self.settling = True
             self.excitation = 0.0
             self._mark(False)
@@ -565,13 +613,15 @@ class FilteredRlsLaw(Law):
         cxt = self._cxt
         cxm = self._cxm
         cl = self._cl
+        cl2 = self._cl2
         cth = self._cth
-        phi = z = zeta = 0.0
+        phi = z = zeta = zeta_m = 0.0
         for i in range(n):
             phi += cxt[i] * s[i]
             z += cth[i] * s[n2 + i] + cl[i] * s[n3 + i] - cxm[i] * s[n1 + i]
             zeta += cx[i] * s[n4 + i]
-        zeta *= self._kzeta
+            zeta_m += self._j_input * cl2[i] * s[n4 + i] - cl[i] * s[n1 + i]
+        zeta = zeta * self._kzeta + zeta_m * self._kzeta_m
         k = self._steps
         if k < len(self._shape1):
             g1 = self._shape1[k]
@@ -586,7 +636,7 @@ class FilteredRlsLaw(Law):
         if self.excitation < self.excitation_threshold:
             self._mark(False)
             return
-        # weighted, forgetting sums of the stretch's normal equations (C, δ, β1, β2)
+        # weighted sums of the stretch's normal equations (C, δ, β1, β2), optional exponential memory
         lam = 1.0 - self._forget_rate
         w = self._w
         wp = w * phi
@@ -606,6 +656,8 @@ class FilteredRlsLaw(Law):
         self._s_qz = lam * self._s_qz + wq * z
         self._s_1z = lam * self._s_1z + w1 * z
         self._s_2z = lam * self._s_2z + w * g2 * z
+        if self._q_drift > 0.0:
+            self._drift()
         self._r_pp *= lam
         self._r_pq *= lam
         self._r_qq *= lam
@@ -711,6 +763,7 @@ class FilteredRlsLaw(Law):
         self._running = False
         self._gear = 0
         self._clear_stretch()
+        self._drift_pending_s = 0.0
         rq = self._r_ref_q
         rp = self._r_ref
         self._r_pp = ipp * rp

@@ -133,9 +133,14 @@ class FilteredRlsParams:
         filter_order: n, order of F (at least `derivative_order` + 4).
         derivative_order: p, zeros at s = 0 of the band-pass H(s) = sᵖ F(s) (1 or 2): the
             absolute shaft torque drops out with 1, a slowly varying twist-rate offset also with 2.
-        forgetting_time_s: memory of the estimate, counted in adapting time: forgetting runs only
-            while the law updates (excitation at or above the threshold), so there is none without
-            excitation and no covariance wind-up, s.
+        drift_per_sqrt_s: how fast C may wander, as a random walk of this standard deviation per
+            square root of a second of running (the Kalman time update of C): every step the
+            information behind Ĉ shrinks by σ²/(σ² + q·dt), q = drift², so the memory is long
+            where data are scarce and short where they are rich; 0 disables it, 1/√s.
+        drift_max_uncertainty: the drift stops once σ(Ĉ) reaches this (no wind-up: a long hold
+            leaves at most this uncertainty, never an empty information matrix).
+        forgetting_time_s: an optional exponential memory on top, counted in adapting time
+            (runs only while the law updates); inf (the default) disables it, s.
         prior_time_s: weight of Ĉ₀ (and of a restored state), as seconds of data at the
             reference excitation, s.
         min_stretch_s: an enabled stretch must last this long before Ĉ moves (the start
@@ -156,6 +161,8 @@ class FilteredRlsParams:
             (T - τ(1 - β))/(1 - β) - T/2 = 1.57 ms (T 10 ms, τ 5 ms, β = e^(-T/τ)), s.
         timing_term: estimate the relative delay δ between the motor-speed and the wheel-speed
             samples with C (they come from different ECUs sampling at different instants).
+        timing_covers_motor_frame: δ shifts every signal of the motor's frame (the motor torque
+            and the motor speed in the momentum too), not only the motor speed in the twist rate.
         timing_prior_s: prior standard deviation of that delay around 0 when the frames' times
             are unknown, s.
         measured_timing_prior_s: prior standard deviation of δ around the relative receive time
@@ -178,7 +185,9 @@ class FilteredRlsParams:
     bandwidth_hz: float = 2.5
     filter_order: int = 7
     derivative_order: int = 2
-    forgetting_time_s: float = 25.0
+    drift_per_sqrt_s: float = 0.001
+    drift_max_uncertainty: float = 0.05
+    forgetting_time_s: float = math.inf
     prior_time_s: float = 0.02
     min_stretch_s: float = 0.5
     settle_s: float = 0.5
@@ -188,6 +197,7 @@ class FilteredRlsParams:
     torque_lead_s: float = 0.0
     motor_torque_lead_s: float = 0.0015
     timing_term: bool = True
+    timing_covers_motor_frame: bool = True
     timing_prior_s: float = 0.005
     measured_timing_prior_s: float = 0.001
     speed_noise_rad_s: float = 0.015
@@ -206,8 +216,10 @@ class FilteredRlsParams:
             raise ValueError("derivative_order: must be 1 or 2")
         if not self.derivative_order + 4 <= self.filter_order <= 12:
             raise ValueError("filter_order: must lie in [derivative_order + 4, 12]")
+        if not self.forgetting_time_s > 0.0:  # inf allowed: no exponential forgetting
+            raise ValueError("forgetting_time_s: must be a positive number of seconds (or inf)")
         for name in (
-            "forgetting_time_s",
+            "drift_max_uncertainty",
             "excitation_ref_nm",
             "excitation_time_s",
             "residual_time_s",
@@ -217,6 +229,7 @@ class FilteredRlsParams:
             _positive(name, getattr(self, name))
         for name in (
             "prior_time_s",
+            "drift_per_sqrt_s",
             "min_stretch_s",
             "settle_s",
             "gearset_inertia_kg_m2",
