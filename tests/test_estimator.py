@@ -179,8 +179,9 @@ def test_long_unexcited_stretch_does_not_wind_up(drift: float) -> None:
 
 
 def test_drift_while_held_is_a_random_walk_and_bounded() -> None:
-    """Held (disabled) after learning: σ(Ĉ)² grows by drift²·dt per step, exactly (the Kalman time
-    update), Ĉ stays, and the growth stops at `drift_max_uncertainty`: no wind-up."""
+    """Held (disabled) after learning: σ(Ĉ)² grows by drift² per second held, exactly (the Kalman
+    time update, booked in 1 s lumps), Ĉ stays, and the growth stops at `drift_max_uncertainty`:
+    no wind-up."""
     law_params = dataclasses.replace(SYNTHETIC_LAW, drift_per_sqrt_s=0.002, drift_max_uncertainty=0.04)
     est = Estimator(VEHICLE, EstimatorParams(), law_params)
     for _, m in SyntheticDriveline(0.85, duration_s=12.0).run():
@@ -190,17 +191,20 @@ def test_drift_while_held_is_a_random_walk_and_bounded() -> None:
     est.step(m, DT, False, True, True)  # closes the stretch into the history
     law = est.law
     u0 = law.uncertainty  # type: ignore[attr-defined]
+    pending0 = law._drift_pending_s  # type: ignore[attr-defined]
     assert u0 < 0.04
     steps = 1000
     for _ in range(steps):
         est.step(m, DT, False, True, True)
     u1 = law.uncertainty  # type: ignore[attr-defined]
-    assert u1**2 == pytest.approx(u0**2 + 0.002**2 * DT * steps, rel=1e-9)
+    booked = pending0 + DT * steps - law._drift_pending_s  # type: ignore[attr-defined]  # 1 s lumps
+    assert steps * DT - 1.0 < booked <= steps * DT
+    assert u1**2 == pytest.approx(u0**2 + 0.002**2 * booked, rel=1e-9)
     assert est.c_hat == c_learned
     for _ in range(60_000):  # ten more minutes
         est.step(m, DT, False, True, True)
     u2 = law.uncertainty  # type: ignore[attr-defined]
-    assert 0.04 <= u2 < math.sqrt(0.04**2 + 0.002**2 * DT)
+    assert 0.04 <= u2 < math.sqrt(0.04**2 + 0.002**2 * 1.0)
     assert est.c_hat == c_learned
 
 

@@ -55,6 +55,9 @@ from ..vehicle import VehicleParams
 from .base import Law, WheelSelection, check_dt
 from .params import DEFAULT_LAW, EstimatorParams, FilteredRlsParams
 
+#: While held, C's random walk is booked in lumps of this much time (s); at an update, all of it.
+_DRIFT_LUMP_S = 1.0
+
 #: Banks of filter states, one per filtered signal.
 _BANK_X = 0  # ΔT'_e_net
 _BANK_TM = 1  # ΔT_m
@@ -531,8 +534,9 @@ class FilteredRlsLaw(Law):
         self._q_q -= k * rpq * yc
 
     def _drift_held(self) -> None:
-        """No stretch open: the history drifts now, and the figures show it."""
-        if self._q_drift > 0.0:
+        """No stretch open: the history drifts once a second (updates compose exactly, so the
+        lumping changes nothing but the cost), and the figures show it."""
+        if self._q_drift > 0.0 and self._drift_pending_s >= _DRIFT_LUMP_S:
             self._drift()
             self._total_from_history()
             self._update_figures()

@@ -36,8 +36,11 @@ TARGETS = {
 
 
 def cases_for(quick: bool) -> list[Case]:
-    """The case list; `quick` keeps one seed of the paper cases and a short cycle (for tests)."""
-    seeds = (1,) if quick else (1, 2, 3)
+    """The case list; `quick` keeps one seed of the paper cases and a short cycle (for tests).
+
+    Twelve seeds per paper case: the production tier's spread (σ ≈ 0.007) makes the median of
+    nine runs move by ±0.003 between builds whose 36-run statistics agree."""
+    seeds = (1,) if quick else tuple(range(1, 13))
     cases = [Case("paper", c, c0, seed) for c, c0 in ((1.0, 0.77), (0.77, 1.0), (1.2, 1.0)) for seed in seeds]
     if quick:
         return cases
