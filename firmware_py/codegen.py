@@ -139,7 +139,8 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             " - m.engine_torque_friction_nm"
         )
     for attribute, prefix in SAMPLE_TIMES.items():
-        if any(f.quantity.startswith(prefix) for f in rx.fields):
+        combined = combine_net and rx.has_net_parts and attribute == "engine_torque_t_s"
+        if combined or any(f.quantity.startswith(prefix) for f in rx.fields):
             emit(f"    m.{attribute} = t_s")
     emit("    m.t_s = t_s")
     emit("    rx.accepted += 1")

@@ -6,10 +6,15 @@ operation (`firmware_py.daemon`, monotonic clock), replay (`replay_frames`, the
 log's own timestamps) and the bench. `Schedule` keeps the absolute period grid.
 
 `CompensatorLoop.step` does not include decoding (frames are decoded as they
-arrive, by `receive`); it checks timeouts, runs the estimator, fills the output
-record and encodes the output frames that are due into their preallocated
-buffers. In steady state neither `receive` nor `step` allocates memory that
-outlives the call (tests/test_loop_alloc.py asserts it with tracemalloc and gc).
+arrive, by `receive`); it checks timeouts, aligns the estimator's inputs to one
+instant one cycle back by their frames' receive times (`align`: ECUs sample at
+their own phases, and a frame next to a step boundary is otherwise sometimes
+in, sometimes out), runs the estimator, fills the output record (the
+compensated torque from the latest T', not the aligned one) and encodes the
+output frames that are due into their preallocated buffers. In steady state
+neither `receive` nor `step` allocates memory that outlives the call
+(tests/test_loop.py asserts it for `step` with tracemalloc and gc, and
+tests/test_estimator_alloc.py for the aligner and the estimator).
 """
 
 from __future__ import annotations
@@ -18,8 +23,10 @@ import math
 from collections.abc import Iterable
 from typing import Protocol
 
+from .align import ALIGNED, SampleAligner
 from .codec import FrameCodec
 from .estimator import Estimator
+from .measurement import Measurement
 
 
 class FrameSink(Protocol):
@@ -88,6 +95,11 @@ class CompensatorLoop:
         ]
         # Fresh on every step where any of them is due: the gcd of their cadences.
         self._diag_every = math.gcd(*carrying) if carrying else 1
+        # the estimator's inputs, all at one instant: one cycle of the slowest message behind
+        aligned = {q for q, _ in ALIGNED}
+        cycles = [rx.cycle_s for rx in codec.rx.values() if any(f.quantity in aligned for f in rx.fields)]
+        self.aligner = SampleAligner(max(cycles, default=0.0))
+        self.aligned = Measurement()
         self.steps = 0
         self.overruns = 0
         self.send_failures = 0
@@ -103,8 +115,10 @@ class CompensatorLoop:
         codec = self.codec
         est = self.estimator
         codec.check_timeouts(t_s)
+        m = codec.measurement
+        self.aligner.align(m, t_s, self.aligned)
         est.step(
-            codec.measurement,
+            self.aligned,
             self.period_s,
             codec.all_valid,
             codec.all_fresh,
@@ -113,7 +127,7 @@ class CompensatorLoop:
         )
         out = codec.outputs
         out.c_hat = est.c_hat
-        out.compensated_torque_nm = est.compensated_torque_nm
+        out.compensated_torque_nm = est.c_hat * m.engine_torque_nominal_nm  # latest T', not aligned
         out.state = est.state
         out.reason = est.reason
         out.excitation = est.excitation

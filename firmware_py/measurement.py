@@ -44,7 +44,14 @@ INTEGER_QUANTITIES = frozenset(
 
 
 #: Sample-time attributes: quantity prefix -> attribute written by the codec with the frame's time.
-SAMPLE_TIMES: dict[str, str] = {"motor_speed_t_s": "motor_speed_", "wheel_speed_t_s": "wheel_speed_"}
+SAMPLE_TIMES: dict[str, str] = {
+    "engine_speed_t_s": "engine_speed_",
+    "engine_torque_t_s": "engine_torque_nominal_",
+    "motor_speed_t_s": "motor_speed_",
+    "motor_torque_t_s": "motor_torque_",
+    "input_shaft_speed_t_s": "input_shaft_speed_",
+    "wheel_speed_t_s": "wheel_speed_",
+}
 
 
 class Measurement:
@@ -67,10 +74,13 @@ class Measurement:
         wheel_speed_*_rad_s: wheel speeds (fl, fr, rl, rr), rad/s.
         engine_clutch_state: int, one of CLUTCH_OPEN/SLIPPING/LOCKED/FAULT.
         t_s: timestamp of the latest accepted frame, s (clock of the loop).
-        motor_speed_t_s, wheel_speed_t_s: receive time of the frame that carried the motor speed,
-            and of the latest frame that carried a wheel speed, s (clock of the loop); NaN when
+        engine_speed_t_s, engine_torque_t_s, motor_speed_t_s, motor_torque_t_s,
+            input_shaft_speed_t_s, wheel_speed_t_s: receive time of the frame that carried that
+            quantity (for the wheels, the latest frame with a wheel speed; for a net torque the
+            codec combines from parts, the frame with the parts), s (clock of the loop); NaN when
             unknown (signals not from frames, as on the ideal tier). Different ECUs sample at
-            different instants; the default law uses the difference to align the two speeds.
+            different instants: the loop aligns the inputs with them (`align`), and the default
+            law follows the motor-vs-wheel difference.
     """
 
     __slots__ = (*QUANTITY_UNITS, *SAMPLE_TIMES, "t_s")
@@ -104,6 +114,10 @@ class Measurement:
     wheel_speed_rl_rad_s: float
     wheel_speed_rr_rad_s: float
     engine_clutch_state: int
+    engine_speed_t_s: float
+    engine_torque_t_s: float
     motor_speed_t_s: float
+    motor_torque_t_s: float
+    input_shaft_speed_t_s: float
     wheel_speed_t_s: float
     t_s: float

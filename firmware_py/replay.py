@@ -53,7 +53,7 @@ class RecordingLoop(CompensatorLoop):
         m = self.codec.measurement
         c["t_s"].append(t_s)
         c["c_hat"].append(est.c_hat)
-        c["compensated_torque_nm"].append(est.compensated_torque_nm)
+        c["compensated_torque_nm"].append(self.codec.outputs.compensated_torque_nm)
         c["nominal_torque_nm"].append(m.engine_torque_nominal_nm)
         c["state"].append(float(est.state))
         c["reason"].append(float(est.reason))

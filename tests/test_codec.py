@@ -343,6 +343,9 @@ def test_speed_frames_record_their_receive_times(codec: FrameCodec, build_frame)
     codec.decode(*build_frame("ABS_1", {"WhlSpdFL": 50.0, "WhlSpdFR": 50.0}, 0), 1.0015)
     codec.decode(*build_frame("ENG_1", {"EngSpeed": 3000.0}, 0), 1.009)
     assert (m.motor_speed_t_s, m.wheel_speed_t_s) == (1.004, 1.0015)
+    assert m.motor_torque_t_s == 1.004  # the same frame as the motor speed
+    assert m.engine_speed_t_s == m.engine_torque_t_s == 1.009
+    assert math.isnan(m.input_shaft_speed_t_s)  # no TCU frame yet
     # a rejected frame does not move its time
     key, data = build_frame("ABS_1", {"WhlSpdFL": 50.0}, 1, corrupt=True)
     assert not codec.decode(key, data, 1.0115)

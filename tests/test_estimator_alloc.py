@@ -1,4 +1,5 @@
-"""Steady state allocates nothing that outlives a step: 100,000 `Estimator.step` calls after warm-up.
+"""Steady state allocates nothing that outlives a step: 100,000 steps after warm-up, each the loop's
+`SampleAligner.align` (inputs with receive times of their own) and `Estimator.step`.
 
 tracemalloc's current and peak traced memory must not grow, and the cyclic garbage collector,
 set to run as soon as two new container objects are alive at once, must not run (it would, had the
@@ -13,6 +14,7 @@ import tracemalloc
 import pytest
 from test_estimator_driveline import SYNTHETIC_LAW, VEHICLE, SyntheticDriveline
 
+from firmware_py.align import SampleAligner
 from firmware_py.estimator import Estimator
 from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.laws.params import EstimatorParams
@@ -20,6 +22,15 @@ from firmware_py.measurement import QUANTITY_UNITS, Measurement
 from firmware_py.states import EstState
 
 FIELDS = (*QUANTITY_UNITS, "t_s")
+#: each frame's receive time before the step, s (different ECUs, different phases)
+SAMPLE_AGES = (
+    ("engine_speed_t_s", 0.0071),
+    ("engine_torque_t_s", 0.0071),
+    ("motor_speed_t_s", 0.0032),
+    ("motor_torque_t_s", 0.0032),
+    ("input_shaft_speed_t_s", 0.0055),
+    ("wheel_speed_t_s", 0.0004),
+)
 
 
 def recorded_frames() -> list[list[object]]:
@@ -37,6 +48,10 @@ def test_steady_state_step_does_not_allocate(law: str) -> None:
     )
     rows = recorded_frames()
     m = Measurement()
+    aligned = Measurement()
+    aligner = SampleAligner(0.01)
+    align = aligner.align
+    ages = SAMPLE_AGES
     n_rows = len(rows)
     fields = FIELDS
     n_fields = len(fields)
@@ -48,7 +63,11 @@ def test_steady_state_step_does_not_allocate(law: str) -> None:
             row = rows[k % n_rows]
             for i in range(n_fields):
                 setter(m, fields[i], row[i])
-            step(m, 0.01, True, True, True)
+            t = k * 0.01
+            for attribute, age in ages:
+                setter(m, attribute, t - age)
+            align(m, t, aligned)
+            step(aligned, 0.01, True, True, True)
 
     play(0, 3 * n_rows)  # warm-up: every path taken (stretch starts, folds, holds)
     states = set()

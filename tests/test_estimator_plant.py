@@ -21,6 +21,7 @@ from firmware_py.measurement import Measurement
 from firmware_py.states import EstState
 from firmware_py.vehicle import VehicleParams
 from firmware_py.wiring import build_compensator, with_estimator_overrides
+from vcan_sim.candump import DEFAULT_EPOCH_S
 from vcan_sim.frames import build_packers, load_database
 from vcan_sim.ideal import fill_measurement
 from vcan_sim.profiles import CProfile
@@ -68,16 +69,19 @@ def test_engine_never_locked_c_hat_stays_at_c0(scenario: str) -> None:
         assert est.adapting_steps == 0 and est.adapt_periods == 0
 
 
-def production_run(c_true: float, c0: float, seed: int, law: str) -> tuple[float, float]:
-    """vcan_sim's frames (default noise, ECU phases, jitter) through the codec and the real loop.
+def production_run(
+    c_true: float, c0: float, seed: int, law: str, bus: BusConfig | None = None, epoch_s: float = 0.0
+) -> tuple[float, float]:
+    """vcan_sim's frames (default noise, ECU phases, jitter) through the codec and the real loop,
+    timestamped from `epoch_s` (a log's wall-clock start: float resolution 0.2 µs at today's).
 
     Returns the final Ĉ and the law's own standard uncertainty of it (inf for the paper's law).
     """
     sim = build_simulation(ScenarioConfig("paper", c_true=CProfile(c_true, c_true, 60.0)))
-    stream = FrameStream(sim, build_packers(load_database()), BusConfig(seed=seed))
+    stream = FrameStream(sim, build_packers(load_database()), bus or BusConfig(seed=seed))
     config = with_estimator_overrides(load_config(default_config_path()), law, c0)
     comp = build_compensator(config, NullSink())
-    replay_frames(comp.loop, ((t_us * 1e-6, cid, data) for t_us, cid, data in stream.frames(60.0)))
+    replay_frames(comp.loop, ((epoch_s + t_us * 1e-6, cid, data) for t_us, cid, data in stream.frames(60.0)))
     return comp.estimator.c_hat, getattr(comp.estimator.law, "uncertainty", math.inf)
 
 
@@ -98,3 +102,15 @@ def test_production_tier_paper_scenario(c_true: float, c0: float, seed: int) -> 
     assert error <= 0.01
     assert error <= 3.0 * sigma
     assert paper_error > error
+
+
+def test_production_tier_with_every_ecu_in_one_burst() -> None:
+    """All ECUs sample at one phase and transmit in one burst, no jitter: each step of the loop
+    falls next to the burst (the log's timestamps decide, to their float resolution, which frames
+    come before it), so without aligning the samples by their receive times a step mixes fresh
+    and 10 ms old values at random (this run ends 0.018 off without it)."""
+    bus = BusConfig(seed=1, jitter_s=0.0, burst_phase_s=0.005)
+    default, sigma = production_run(1.0, 0.77, 1, DEFAULT_LAW, bus, float(DEFAULT_EPOCH_S))
+    error = abs(default - 1.0)
+    assert error <= 0.01
+    assert error <= 3.0 * sigma

@@ -158,34 +158,44 @@ def test_steady_state_step_allocates_nothing(shipped_config, paper_log) -> None:
     """100,000 `CompensatorLoop.step` calls (estimator, timeouts, output encoding; decoding excluded).
 
     The measurement record is driven period by period with the values the codec decoded from a
-    real log (assigning existing floats allocates nothing), and the messages are kept fresh and
-    current by a timeout and a lateness that never expire, so the step exercises adaptation, not only holding.
+    real log and their receive times (the floats those create are freed at once), and the
+    messages are kept fresh and current by a timeout and a lateness that never expire, so the
+    step exercises adaptation, not only holding.
     """
     import dataclasses
 
-    from firmware_py.measurement import QUANTITY_UNITS
+    from firmware_py.measurement import QUANTITY_UNITS, SAMPLE_TIMES
 
     contract = dataclasses.replace(shipped_config.contract, timeout_multiple=1e9, late_multiple=1e9)
     config = dataclasses.replace(shipped_config, contract=contract)
     comp = build_compensator(config, NullSink())
     names = tuple(QUANTITY_UNITS)
+    times = tuple(SAMPLE_TIMES)
     m = comp.codec.measurement
     snapshots = []
     for period in _periods(paper_log):
         for t_s, key, data in period:
             comp.codec.decode(key, data, t_s)
-        snapshots.append(tuple(getattr(m, name) for name in names))
+        # the receive times as ages within the period (the aligner places each sample by them)
+        start = period[0][0]
+        snapshots.append(
+            (tuple(getattr(m, name) for name in names), tuple(getattr(m, name) - start for name in times))
+        )
     step = comp.loop.step
     position = [0]
+    base = 1_700_000_000.0
 
     def run(count: int) -> None:
         k = position[0]
         for _ in range(count):
-            snapshot = snapshots[k % 6000]
+            values, ages = snapshots[k % 6000]
             for i in range(len(names)):
-                setattr(m, names[i], snapshot[i])
+                setattr(m, names[i], values[i])
+            t_s = base + 0.01 * (k + 1)
+            for i in range(len(times)):
+                setattr(m, times[i], t_s - 0.01 + ages[i])
             k += 1
-            step(1_700_000_000.0 + 0.01 * k)
+            step(t_s)
         position[0] = k
 
     probe = AllocationProbe()

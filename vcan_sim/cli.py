@@ -78,6 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--noise", type=float, default=1.0, metavar="K", help="sensor noise, K x half an LSB (0: none)"
     )
     p.add_argument("--jitter-ms", type=float, default=0.3, metavar="MS", help="timestamp jitter bound, ms")
+    p.add_argument(
+        "--burst-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="every ECU samples at this phase of its cycle: one burst of frames (default: a phase per ECU)",
+    )
     p.add_argument("--grade-percent", default="0", metavar="G|T:G,...", help="road grade, percent")
     p.add_argument("--payload-kg", type=float, default=0.0, metavar="KG", help="payload added to 1900 kg")
     p.add_argument(
@@ -105,6 +112,8 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, BusConfig, float]
         _fail("--noise must be a non-negative number")
     if not (math.isfinite(args.jitter_ms) and 0.0 <= args.jitter_ms <= 5.0):
         _fail("--jitter-ms must lie in [0, 5]")
+    if args.burst_ms is not None and not (math.isfinite(args.burst_ms) and 0.0 <= args.burst_ms < 1000.0):
+        _fail("--burst-ms must lie in [0, 1000)")
     if not (math.isfinite(args.payload_kg) and 0.0 <= args.payload_kg <= 1000.0):
         _fail("--payload-kg must lie in [0, 1000]")
     eta = args.gearbox_efficiency
@@ -123,7 +132,8 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, BusConfig, float]
     if args.interface is None and args.log is None and args.truth is None:
         _fail("nothing to do: give --log and/or --truth (offline) or --interface (live)")
     scenario = ScenarioConfig(args.scenario, duration, c_profile, grade, args.payload_kg, eta)
-    bus = BusConfig(args.seed, args.noise, args.jitter_ms / 1000.0, faults)
+    burst = None if args.burst_ms is None else args.burst_ms / 1000.0
+    bus = BusConfig(args.seed, args.noise, args.jitter_ms / 1000.0, faults, burst)
     return scenario, bus, duration
 
 

@@ -46,12 +46,15 @@ class BusConfig:
         noise: sensor-noise scale; 1.0 is σ of half an LSB, 0 disables it.
         jitter_s: bound of the uniform timestamp jitter, s.
         faults: faults to inject.
+        burst_phase_s: when set, every ECU samples at this phase (rounded to a plant step) with
+            one latency: all frames leave in one burst, s (None: a phase and latency per ECU).
     """
 
     seed: int = 0
     noise: float = 1.0
     jitter_s: float = 0.0003
     faults: tuple[Fault, ...] = ()
+    burst_phase_s: float | None = None
 
 
 def _rng(seed: int, purpose: str) -> random.Random:
@@ -123,6 +126,9 @@ class FrameStream:
             slots = by_ecu[ecu]
             phase = timing.randrange(min(s.period_steps for s in slots))
             latency = config.jitter_s + timing.uniform(0.0, LATENCY_SPREAD_S)
+            if config.burst_phase_s is not None:
+                phase = round(config.burst_phase_s / dt) % min(s.period_steps for s in slots)
+                latency = config.jitter_s
             for k, slot in enumerate(slots):
                 slot.phase_steps = phase
                 slot.latency_s = latency + k * SECOND_FRAME_GAP_S

@@ -1,0 +1,101 @@
+"""The sample aligner: every continuous input at one instant, from its frames' receive times."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from firmware_py.align import ALIGNED, SampleAligner
+from firmware_py.measurement import SAMPLE_TIMES, Measurement
+
+
+def test_every_aligned_quantity_has_a_sample_time() -> None:
+    for quantity, attribute in ALIGNED:
+        assert attribute in SAMPLE_TIMES and quantity.startswith(SAMPLE_TIMES[attribute])
+
+
+def test_interpolates_between_the_last_two_samples() -> None:
+    # three "ECUs" at different phases; each value is the time it was received, so the aligned
+    # value must be the aligned instant itself, whatever the phase
+    aligner = SampleAligner(0.01)
+    src, dst = Measurement(), Measurement()
+    phases = {"engine": 0.0093, "motor": 0.0021, "wheel": 0.0057}
+    for k in range(1, 30):
+        t_step = 0.01 * k
+        for name, phase in phases.items():
+            t_rx = 0.01 * (k - 1) + phase  # the latest frame before this step
+            if name == "engine":
+                src.engine_speed_rad_s = src.engine_torque_nominal_nm = t_rx
+                src.engine_speed_t_s = src.engine_torque_t_s = t_rx
+            elif name == "motor":
+                src.motor_speed_rad_s = src.motor_torque_nm = t_rx
+                src.motor_speed_t_s = src.motor_torque_t_s = t_rx
+            else:
+                src.wheel_speed_fl_rad_s = src.wheel_speed_fr_rad_s = t_rx
+                src.wheel_speed_rl_rad_s = src.wheel_speed_rr_rad_s = t_rx
+                src.wheel_speed_t_s = t_rx
+        aligner.align(src, t_step, dst)
+        if k >= 3:  # two samples of each
+            t = t_step - 0.01
+            for value in (
+                dst.engine_speed_rad_s,
+                dst.engine_torque_nominal_nm,
+                dst.motor_speed_rad_s,
+                dst.motor_torque_nm,
+                dst.wheel_speed_fl_rad_s,
+                dst.wheel_speed_rr_rad_s,
+            ):
+                assert value == pytest.approx(t, abs=1e-12)
+            assert dst.motor_speed_t_s == dst.wheel_speed_t_s == pytest.approx(t)
+    # a quantity without receive times (input shaft here) passes through
+    assert math.isnan(dst.input_shaft_speed_t_s)
+
+
+def test_never_extrapolates_and_holds_across_gaps() -> None:
+    aligner = SampleAligner(0.01, max_span_s=0.05)
+    src, dst = Measurement(), Measurement()
+
+    def sample(value: float, t_rx: float) -> None:
+        src.motor_speed_rad_s = value
+        src.motor_speed_t_s = t_rx
+
+    sample(1.0, 0.000)
+    aligner.align(src, 0.005, dst)
+    assert dst.motor_speed_rad_s == 1.0  # one sample: held
+    sample(2.0, 0.010)
+    aligner.align(src, 0.0125, dst)  # instant 0.0025: a quarter of the way
+    assert dst.motor_speed_rad_s == pytest.approx(1.25)
+    aligner.align(src, 0.0300, dst)  # instant 0.0200, after the latest sample: held, not 3.0
+    assert dst.motor_speed_rad_s == 2.0
+    aligner.align(src, 0.0050, dst)  # instant before both (clock went back): the older one
+    assert dst.motor_speed_rad_s == 1.0
+    sample(5.0, 0.200)  # after a gap longer than max_span_s: no interpolation across it
+    aligner.align(src, 0.205, dst)
+    assert dst.motor_speed_rad_s == 5.0
+    # the value seen between frames is the aligner's own copy, not what the source holds now
+    src.motor_speed_rad_s = 99.0  # same receive time: not a new sample
+    aligner.align(src, 0.206, dst)
+    assert dst.motor_speed_rad_s == 5.0
+
+
+def test_discrete_states_are_copied_as_received() -> None:
+    aligner = SampleAligner(0.01)
+    src, dst = Measurement(), Measurement()
+    src.gear, src.engine_clutch_state, src.engine_running = 4, 2, 1
+    src.shift_in_progress, src.gearbox_clutch_engaged = 1, 1
+    src.engine_torque_indicated_nm, src.engine_torque_friction_nm, src.isg_torque_nm = 80.0, 12.0, 3.0
+    src.motor_torque_nm = 7.0  # NaN time: passes through
+    aligner.align(src, 1.0, dst)
+    assert (dst.gear, dst.engine_clutch_state, dst.engine_running) == (4, 2, 1)
+    assert (dst.shift_in_progress, dst.gearbox_clutch_engaged) == (1, 1)
+    parts = (dst.engine_torque_indicated_nm, dst.engine_torque_friction_nm, dst.isg_torque_nm)
+    assert parts == (80.0, 12.0, 3.0)
+    assert dst.motor_torque_nm == 7.0 and math.isnan(dst.motor_torque_t_s)
+
+
+def test_delay_must_be_below_the_span() -> None:
+    with pytest.raises(ValueError, match="delay_s"):
+        SampleAligner(0.2, max_span_s=0.1)
+    with pytest.raises(ValueError, match="delay_s"):
+        SampleAligner(-0.01)
