@@ -17,108 +17,130 @@ assumes anyway. The aligned sample times are all t_s - delay_s; a quantity witho
 (NaN: the ideal tier, a value not from a frame) passes through unchanged, as does one whose last
 two samples are more than `max_span_s` apart (a gap, or the first sample).
 
-Pure numerics: no clock (the step's time is an argument), no allocation per step.
+Pure numerics: no clock (the step's time is an argument), no allocation per step. The step's
+code is generated once per aligner (straight-line, one branch per message group), as the
+codec's decoders are: a generic loop over the quantities cost 10 µs per step.
 """
 
 from __future__ import annotations
 
-from array import array
+from collections.abc import Callable
 
 from .measurement import Measurement
 
-#: (quantity, its sample-time attribute), in the order of the aligner's state arrays.
-ALIGNED: tuple[tuple[str, str], ...] = (
-    ("engine_speed_rad_s", "engine_speed_t_s"),
-    ("engine_torque_nominal_nm", "engine_torque_t_s"),
-    ("motor_speed_rad_s", "motor_speed_t_s"),
-    ("motor_torque_nm", "motor_torque_t_s"),
-    ("input_shaft_speed_rad_s", "input_shaft_speed_t_s"),
-    ("wheel_speed_fl_rad_s", "wheel_speed_t_s"),
-    ("wheel_speed_fr_rad_s", "wheel_speed_t_s"),
-    ("wheel_speed_rl_rad_s", "wheel_speed_t_s"),
-    ("wheel_speed_rr_rad_s", "wheel_speed_t_s"),
+#: Sample-time attribute -> the quantities it times (one frame each), in state order.
+GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("engine_speed_t_s", ("engine_speed_rad_s",)),
+    ("engine_torque_t_s", ("engine_torque_nominal_nm",)),
+    ("motor_speed_t_s", ("motor_speed_rad_s",)),
+    ("motor_torque_t_s", ("motor_torque_nm",)),
+    ("input_shaft_speed_t_s", ("input_shaft_speed_rad_s",)),
+    (
+        "wheel_speed_t_s",
+        ("wheel_speed_fl_rad_s", "wheel_speed_fr_rad_s", "wheel_speed_rl_rad_s", "wheel_speed_rr_rad_s"),
+    ),
+)
+
+#: (quantity, its sample-time attribute) for every aligned quantity.
+ALIGNED: tuple[tuple[str, str], ...] = tuple((q, a) for a, qs in GROUPS for q in qs)
+
+#: Copied as received: discrete states, the torque parts and the latest frame's time.
+COPIED: tuple[str, ...] = (
+    "engine_torque_indicated_nm",
+    "engine_torque_friction_nm",
+    "isg_torque_nm",
+    "engine_running",
+    "gear",
+    "shift_in_progress",
+    "gearbox_clutch_engaged",
+    "engine_clutch_state",
+    "t_s",
 )
 
 _NAN = float("nan")
+
+AlignFunction = Callable[[Measurement, float, Measurement], None]
+
+
+def _source() -> str:
+    """The generated `align(src, t_s, dst)` (see `SampleAligner.align`)."""
+    lines = ["def align(src, t_s, dst):", "    t = t_s - delay"]
+    emit = lines.append
+    i = 0
+    for g, (attribute, quantities) in enumerate(GROUPS):
+        idx = list(range(i, i + len(quantities)))
+        i += len(quantities)
+        pairs = list(zip(quantities, idx, strict=True))
+        emit(f"    tg = src.{attribute}")
+        emit("    if tg != tg:  # no receive time: as received")
+        for q, _ in pairs:
+            emit(f"        dst.{q} = src.{q}")
+        emit(f"        dst.{attribute} = nan")
+        emit("    else:")
+        emit(f"        if tg != ct[{g}]:  # a new sample")
+        emit(f"            pt[{g}] = ct[{g}]")
+        emit(f"            ct[{g}] = tg")
+        for q, k in pairs:
+            emit(f"            pv[{k}] = cv[{k}]")
+            emit(f"            cv[{k}] = src.{q}")
+        emit(f"        p = pt[{g}]")
+        emit("        span = tg - p")
+        emit("        if 0.0 < span <= max_span:")
+        emit("            w = (t - p) / span")
+        emit("            if w >= 1.0:")
+        lines.extend(f"                dst.{q} = cv[{k}]" for q, k in pairs)
+        emit("            elif w <= 0.0:")
+        lines.extend(f"                dst.{q} = pv[{k}]" for q, k in pairs)
+        emit("            else:")
+        for q, k in pairs:
+            emit(f"                a = pv[{k}]")
+            emit(f"                dst.{q} = a + w * (cv[{k}] - a)")
+        emit("        else:  # one sample so far, or a gap: the latest")
+        lines.extend(f"            dst.{q} = cv[{k}]" for q, k in pairs)
+        emit(f"        dst.{attribute} = t")
+    lines.extend(f"    dst.{name} = src.{name}" for name in COPIED)
+    return "\n".join(lines) + "\n"
 
 
 class SampleAligner:
     """Evaluates the continuous inputs at t_s - `delay_s` (see the module docstring).
 
     Attributes:
-        delay_s: how far behind the step the inputs are taken, s.
+        delay_s: how far behind the step the inputs are taken, s (fixed at construction).
         max_span_s: two samples further apart than this are not interpolated between, s.
+        align: `align(src, t_s, dst)` fills `dst` from `src` for the step at `t_s` (s, the
+            loop's clock); generated straight-line code.
     """
 
-    __slots__ = ("_cur_t", "_cur_v", "_prev_t", "_prev_v", "delay_s", "max_span_s")
+    __slots__ = ("_cur_t", "_cur_v", "_prev_t", "_prev_v", "align", "delay_s", "max_span_s")
 
     def __init__(self, delay_s: float, max_span_s: float = 0.1) -> None:
         if not 0.0 <= delay_s < max_span_s:
             raise ValueError("delay_s: must lie in [0, max_span_s)")
         self.delay_s = delay_s
         self.max_span_s = max_span_s
+        # lists, not arrays: they hold the float objects the decoders made, where an array would
+        # box a new one on every read
         n = len(ALIGNED)
-        self._cur_v = array("d", bytes(8 * n))
-        self._prev_v = array("d", bytes(8 * n))
-        self._cur_t = array("d", [_NAN] * n)
-        self._prev_t = array("d", [_NAN] * n)
+        self._cur_v: list[float] = [0.0] * n
+        self._prev_v: list[float] = [0.0] * n
+        self._cur_t: list[float] = [_NAN] * len(GROUPS)
+        self._prev_t: list[float] = [_NAN] * len(GROUPS)
+        namespace: dict[str, object] = {
+            "delay": delay_s,
+            "max_span": max_span_s,
+            "nan": _NAN,
+            "ct": self._cur_t,
+            "pt": self._prev_t,
+            "cv": self._cur_v,
+            "pv": self._prev_v,
+        }
+        exec(compile(_source(), "<torquecomp sample aligner>", "exec"), namespace)
+        self.align: AlignFunction = namespace["align"]  # type: ignore[assignment]
 
     def reset(self) -> None:
         """Forget every sample (after the codec's measurement was reset)."""
+        for g in range(len(GROUPS)):
+            self._cur_t[g] = self._prev_t[g] = _NAN
         for k in range(len(ALIGNED)):
-            self._cur_t[k] = self._prev_t[k] = _NAN
             self._cur_v[k] = self._prev_v[k] = 0.0
-
-    def _at(self, k: int, value: float, time_s: float, t_s: float) -> float:
-        """Quantity k at `t_s`, given its latest sample (`value` received at `time_s`)."""
-        if time_s != self._cur_t[k]:
-            if time_s != time_s:  # NaN: no receive time, nothing to align
-                return value
-            self._prev_v[k] = self._cur_v[k]
-            self._prev_t[k] = self._cur_t[k]
-            self._cur_v[k] = value
-            self._cur_t[k] = time_s
-        cur = self._cur_v[k]
-        prev_t = self._prev_t[k]
-        span = self._cur_t[k] - prev_t
-        if not 0.0 < span <= self.max_span_s:  # also NaN: only one sample so far
-            return cur
-        w = (t_s - prev_t) / span
-        if w >= 1.0:
-            return cur
-        prev = self._prev_v[k]
-        if w <= 0.0:
-            return prev
-        return prev + w * (cur - prev)
-
-    def align(self, src: Measurement, t_s: float, dst: Measurement) -> None:
-        """Fill `dst` from `src` for the step at `t_s` (s, the loop's clock)."""
-        t = t_s - self.delay_s
-        # self._at(...) each time: a bound method kept in a local would be a new object per call
-        dst.engine_speed_rad_s = self._at(0, src.engine_speed_rad_s, src.engine_speed_t_s, t)
-        dst.engine_torque_nominal_nm = self._at(1, src.engine_torque_nominal_nm, src.engine_torque_t_s, t)
-        dst.motor_speed_rad_s = self._at(2, src.motor_speed_rad_s, src.motor_speed_t_s, t)
-        dst.motor_torque_nm = self._at(3, src.motor_torque_nm, src.motor_torque_t_s, t)
-        dst.input_shaft_speed_rad_s = self._at(4, src.input_shaft_speed_rad_s, src.input_shaft_speed_t_s, t)
-        tw = src.wheel_speed_t_s
-        dst.wheel_speed_fl_rad_s = self._at(5, src.wheel_speed_fl_rad_s, tw, t)
-        dst.wheel_speed_fr_rad_s = self._at(6, src.wheel_speed_fr_rad_s, tw, t)
-        dst.wheel_speed_rl_rad_s = self._at(7, src.wheel_speed_rl_rad_s, tw, t)
-        dst.wheel_speed_rr_rad_s = self._at(8, src.wheel_speed_rr_rad_s, tw, t)
-        # sample times: the aligned instant where there was one to align
-        dst.engine_speed_t_s = t if src.engine_speed_t_s == src.engine_speed_t_s else _NAN
-        dst.engine_torque_t_s = t if src.engine_torque_t_s == src.engine_torque_t_s else _NAN
-        dst.motor_speed_t_s = t if src.motor_speed_t_s == src.motor_speed_t_s else _NAN
-        dst.motor_torque_t_s = t if src.motor_torque_t_s == src.motor_torque_t_s else _NAN
-        dst.input_shaft_speed_t_s = t if src.input_shaft_speed_t_s == src.input_shaft_speed_t_s else _NAN
-        dst.wheel_speed_t_s = t if tw == tw else _NAN
-        # discrete states and the torque parts: as received
-        dst.engine_torque_indicated_nm = src.engine_torque_indicated_nm
-        dst.engine_torque_friction_nm = src.engine_torque_friction_nm
-        dst.isg_torque_nm = src.isg_torque_nm
-        dst.engine_running = src.engine_running
-        dst.gear = src.gear
-        dst.shift_in_progress = src.shift_in_progress
-        dst.gearbox_clutch_engaged = src.gearbox_clutch_engaged
-        dst.engine_clutch_state = src.engine_clutch_state
-        dst.t_s = src.t_s
