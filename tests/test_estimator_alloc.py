@@ -51,7 +51,9 @@ def test_steady_state_step_does_not_allocate(law: str) -> None:
     aligned = Measurement()
     aligner = SampleAligner(0.01)
     align = aligner.align
-    ages = SAMPLE_AGES
+    age_names = tuple(name for name, _ in SAMPLE_AGES)
+    age_values = tuple(age for _, age in SAMPLE_AGES)
+    n_ages = len(SAMPLE_AGES)
     n_rows = len(rows)
     fields = FIELDS
     n_fields = len(fields)
@@ -64,8 +66,8 @@ def test_steady_state_step_does_not_allocate(law: str) -> None:
             for i in range(n_fields):
                 setter(m, fields[i], row[i])
             t = k * 0.01
-            for attribute, age in ages:
-                setter(m, attribute, t - age)
+            for i in range(n_ages):  # range, not a tuple iterator: that is a container
+                setter(m, age_names[i], t - age_values[i])
             align(m, t, aligned)
             step(aligned, 0.01, True, True, True)
 
