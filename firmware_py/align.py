@@ -137,10 +137,3 @@ class SampleAligner:
         }
         exec(compile(_source(), "<torquecomp sample aligner>", "exec"), namespace)
         self.align: AlignFunction = namespace["align"]  # type: ignore[assignment]
-
-    def reset(self) -> None:
-        """Forget every sample (after the codec's measurement was reset)."""
-        for g in range(len(GROUPS)):
-            self._cur_t[g] = self._prev_t[g] = _NAN
-        for k in range(len(ALIGNED)):
-            self._cur_v[k] = self._prev_v[k] = 0.0

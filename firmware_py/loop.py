@@ -98,7 +98,8 @@ class CompensatorLoop:
         # the estimator's inputs, all at one instant: one cycle of the slowest message behind
         aligned = {q for q, _ in ALIGNED}
         cycles = [rx.cycle_s for rx in codec.rx.values() if any(f.quantity in aligned for f in rx.fields)]
-        self.aligner = SampleAligner(max(cycles, default=0.0))
+        delay = max(cycles, default=0.0)
+        self.aligner = SampleAligner(delay, max_span_s=max(0.1, 3.0 * delay))
         self.aligned = Measurement()
         self.steps = 0
         self.overruns = 0

@@ -99,3 +99,17 @@ def test_delay_must_be_below_the_span() -> None:
         SampleAligner(0.2, max_span_s=0.1)
     with pytest.raises(ValueError, match="delay_s"):
         SampleAligner(-0.01)
+
+
+def test_loop_takes_the_delay_from_the_slowest_aligned_message(shipped_config) -> None:
+    from firmware_py.loop import NullSink
+    from firmware_py.wiring import build_compensator
+
+    comp = build_compensator(shipped_config, NullSink())
+    assert comp.loop.aligner.delay_s == pytest.approx(0.01)  # every input message at 10 ms
+    # a slow message (100 ms) carrying an aligned quantity: the delay follows, the span with it
+    rxs = comp.codec.rx.values()
+    slow = next(rx for rx in rxs if any(f.quantity == "motor_speed_rad_s" for f in rx.fields))
+    slow.cycle_s = 0.1
+    loop = type(comp.loop)(comp.codec, comp.estimator, 0.01, NullSink())
+    assert loop.aligner.delay_s == pytest.approx(0.1) and loop.aligner.max_span_s >= 0.3
