@@ -161,6 +161,8 @@ class FilteredRlsLaw(Law):
         "_cx",
         "_cxm",
         "_cxt",
+        "_czm",
+        "_czw",
         "_d_meas",
         "_dl_prev",
         "_drift_pending_s",
@@ -180,8 +182,6 @@ class FilteredRlsLaw(Law):
         "_k_neg",
         "_k_pos",
         "_kappa",
-        "_kzeta",
-        "_kzeta_m",
         "_l0",
         "_m_pp",
         "_m_pq",
@@ -269,6 +269,8 @@ class FilteredRlsLaw(Law):
         self._cth = array("d", bytes(8 * n))
         self._cl = array("d", bytes(8 * n))
         self._cl2 = array("d", bytes(8 * n))
+        self._czw = array("d", bytes(8 * n))
+        self._czm = array("d", bytes(8 * n))
         self._sk_cqm = array("d", bytes(8 * n))
         self._timing = p.timing_term
         self._q_drift = p.drift_per_sqrt_s * p.drift_per_sqrt_s
@@ -423,10 +425,15 @@ class FilteredRlsLaw(Law):
         eta = p.mesh_efficiencies[gear - 1] if p.mesh_efficiencies else 1.0
         self._k_pos = 2.0 - eta
         self._k_neg = eta
-        self._kzeta = v.output_shaft_stiffness_nm_per_rad / (it * it) if self._timing else 0.0
-        self._kzeta_m = 1.0 if self._timing and p.timing_covers_motor_frame else 0.0
         self._gear = gear
         self._j_input = self._input_inertia(it)
+        # the timing regressor ζ as kernels on the ω_t and T_m banks: the twist-rate term, and
+        # (motor frame) the momentum and motor-torque terms
+        kz = v.output_shaft_stiffness_nm_per_rad / (it * it) if self._timing else 0.0
+        km = 1.0 if self._timing and p.timing_covers_motor_frame else 0.0
+        for i in range(n):
+            self._czw[i] = kz * self._cx[i] + km * self._j_input * self._cl2[i]
+            self._czm[i] = -km * self._cl[i]
         self._w = 1.0 / self._noise_variance(it)
         self._x0 = m.engine_torque_nominal_nm
         self._tm0 = m.motor_torque_nm
@@ -613,19 +620,17 @@ class FilteredRlsLaw(Law):
             u4 = r * s[n4 + j] + g * u4
             s[n4 + j] = u4
         # filtered regressor φ, right side z, timing regressor ζ, the two transient shapes
-        cx = self._cx
         cxt = self._cxt
         cxm = self._cxm
         cl = self._cl
-        cl2 = self._cl2
         cth = self._cth
-        phi = z = zeta = zeta_m = 0.0
+        czw = self._czw
+        czm = self._czm
+        phi = z = zeta = 0.0
         for i in range(n):
             phi += cxt[i] * s[i]
             z += cth[i] * s[n2 + i] + cl[i] * s[n3 + i] - cxm[i] * s[n1 + i]
-            zeta += cx[i] * s[n4 + i]
-            zeta_m += self._j_input * cl2[i] * s[n4 + i] - cl[i] * s[n1 + i]
-        zeta = zeta * self._kzeta + zeta_m * self._kzeta_m
+            zeta += czw[i] * s[n4 + i] + czm[i] * s[n1 + i]
         k = self._steps
         if k < len(self._shape1):
             g1 = self._shape1[k]
