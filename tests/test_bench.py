@@ -68,6 +68,30 @@ def test_short_hil_run_on_the_virtual_bus(tmp_path) -> None:
     assert (tmp_path / "out" / "trajectory.csv").exists() and (tmp_path / "out" / "truth.csv").exists()
 
 
+def test_perf_bench_on_a_short_log(tmp_path) -> None:
+    """The named keys, every round kept, and the steady state allocation-free (the rates are the
+    bench's to report, not this test's)."""
+    path = tmp_path / "perf.json"
+    result = run_cli("bench", "perf", "--duration", "60", "--json", str(path))
+    assert result.returncode == 0, result.stderr
+    r = json.loads(path.read_text())
+    for key in (
+        "step_us_median",
+        "step_us_p99",
+        "alloc_growth_bytes",
+        "gc_collections",
+        "replay_frames_per_s",
+        "cantools_decode_frames_per_s",
+        "replay_to_decode_ratio",
+    ):
+        assert key in r
+    assert r["frames"] == 6 * 100 * 60 and r["steps"] == 100 * 60
+    assert len(r["replay_1h_s_runs"]) == len(r["cantools_decode_1h_s_runs"]) == r["rounds"] == 3
+    assert min(r["replay_1h_s_runs"]) <= r["replay_1h_s"] <= max(r["replay_1h_s_runs"])
+    assert r["alloc_growth_bytes"] == 0 and r["gc_collections"] == 0
+    assert "median of 3 rounds" in result.stdout
+
+
 def test_report_fills_the_marked_section(tmp_path, accuracy) -> None:
     results = tmp_path / "results"
     results.mkdir()

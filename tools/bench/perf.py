@@ -7,8 +7,11 @@ Method (printed with the results):
 - floor: a bare cantools decode loop over the same in-memory frames, `Message.decode(data,
   decode_choices=False)` after a dict lookup by identifier;
 - replay: the compensator loop (`replay_frames`: codec with validity checks, one estimator
-  step per 10 ms, output frames encoded) over the same frames; replay/floor is the ratio of
-  the two rates;
+  step per 10 ms, output frames encoded) over the same frames, a fresh compensator each time;
+- floor and replay run back to back in `ROUNDS` rounds; each figure is the median over the
+  rounds (every round's time is in the JSON), and replay/floor is the median of the rounds' own
+  ratios, so a load change between rounds does not skew it. On this shared machine one round
+  varied by ±20 % (8.1 s and 10.2 s for the same hour, minutes apart);
 - step time: `CompensatorLoop.step` (estimator, timeouts, encoding; decoding excluded), timed one
   by one with `perf_counter_ns` over the long log's first 60,000 periods, and `Estimator.step`
   alone over the paper's scenario (where it adapts most of the time);
@@ -35,6 +38,8 @@ from .cases import Case, simulate
 from .machine import CpuSteal, machine_info, save_result, share_text
 
 LONG_LOG_S = 3600.0
+#: Rounds of floor + replay; the figures are their medians.
+ROUNDS = 3
 CACHE = Path("build") / "bench"
 
 
@@ -97,18 +102,23 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
     parse_s = time.perf_counter() - start
     n = len(frames)
 
-    comp = build_compensator(config, NullSink())
-    db = comp.codec.dbc
-    by_id = {m.frame_id: m for m in db.messages}
-    start = time.perf_counter()
-    for _t, key, data in frames:
-        by_id[key].decode(data, decode_choices=False)
-    floor_s = time.perf_counter() - start
-
-    start = time.perf_counter()
-    replay_frames(comp.loop, frames)
-    replay_s = time.perf_counter() - start
-    steps = comp.loop.steps
+    floor_runs: list[float] = []
+    replay_runs: list[float] = []
+    steps = 0
+    for _ in range(ROUNDS):
+        comp = build_compensator(config, NullSink())
+        by_id = {m.frame_id: m for m in comp.codec.dbc.messages}
+        start = time.perf_counter()
+        for _t, key, data in frames:
+            by_id[key].decode(data, decode_choices=False)
+        floor_runs.append(time.perf_counter() - start)
+        start = time.perf_counter()
+        replay_frames(comp.loop, frames)
+        replay_runs.append(time.perf_counter() - start)
+        steps = comp.loop.steps
+    floor_s = statistics.median(floor_runs)
+    replay_s = statistics.median(replay_runs)
+    ratio = statistics.median(f / r for f, r in zip(floor_runs, replay_runs, strict=True))
 
     # Step times: a fresh loop, each step timed.
     timed = build_compensator(config, NullSink(), loop_class=TimedLoop)
@@ -151,9 +161,12 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
         "log_parse_frames_per_s": n / parse_s,
         "cantools_decode_frames_per_s": floor_rate,
         "replay_frames_per_s": replay_rate,
-        "replay_to_decode_ratio": replay_rate / floor_rate,
-        "replay_cost_vs_decode": floor_rate / replay_rate,
+        "replay_to_decode_ratio": ratio,
+        "replay_cost_vs_decode": 1.0 / ratio,
         "replay_1h_s": 3600.0 / duration_s * replay_s,
+        "rounds": ROUNDS,
+        "replay_1h_s_runs": [3600.0 / duration_s * r for r in replay_runs],
+        "cantools_decode_1h_s_runs": [3600.0 / duration_s * f for f in floor_runs],
         "replay_1h_with_parse_s": 3600.0 / duration_s * (replay_s + parse_s),
         "step_us_median": step_median,
         "step_us_p99": step_p99,
@@ -173,6 +186,10 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
     }
 
 
+def _spread(runs: list[float] | None) -> str:
+    return f"{min(runs):.1f}-{max(runs):.1f} s" if runs else "one round"
+
+
 def report(r: dict[str, Any]) -> str:
     return "\n".join(
         [
@@ -183,8 +200,9 @@ def report(r: dict[str, Any]) -> str:
             f"| replay (codec + validity + estimator + encoding) | "
             f"{r['replay_frames_per_s']:,.0f} frames/s |",
             f"| replay / bare decode | {r['replay_to_decode_ratio']:.2f} (target ≥ 0.40; 0.67 better) |",
-            f"| one hour replayed | {r['replay_1h_s']:.1f} s (target < 10 s); with log parsing "
-            f"{r['replay_1h_with_parse_s']:.1f} s |",
+            f"| one hour replayed, median of {r.get('rounds', 1)} rounds (fastest-slowest) | "
+            f"{r['replay_1h_s']:.1f} s ({_spread(r.get('replay_1h_s_runs'))}; target < 10 s); "
+            f"with log parsing {r['replay_1h_with_parse_s']:.1f} s |",
             f"| candump parsing | {r['log_parse_frames_per_s']:,.0f} frames/s |",
             f"| loop step (decode excluded), median / p99 | {r['step_us_median']:.1f} / "
             f"{r['step_us_p99']:.1f} µs |",
