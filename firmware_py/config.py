@@ -138,10 +138,15 @@ class LoopConfig:
 
     #: Estimator step period, s.
     period_s: float = 0.01
+    #: SCHED_FIFO priority of the loop's thread (1-99), 0 for normal scheduling. The reader and
+    #: saver threads keep normal scheduling. Refused (no permission): a warning, normal scheduling.
+    realtime_priority: int = 10
 
     def __post_init__(self) -> None:
         if not 0.0005 <= self.period_s <= 1.0:
             raise ValueError("period_s: must be between 0.0005 and 1 s")
+        if not 0 <= self.realtime_priority <= 99:
+            raise ValueError("realtime_priority: must be 0 (off) or a SCHED_FIFO priority 1-99")
 
 
 @dataclass(frozen=True, slots=True)

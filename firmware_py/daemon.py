@@ -347,6 +347,8 @@ class Daemon:
         self.comp.loop.sink = self.link
         self.timing = Timing([0.0] * 65536)
         self.saver: StateSaver | None = None
+        #: True while the loop's thread runs under SCHED_FIFO (`LoopConfig.realtime_priority`).
+        self.realtime = False
 
     def _build(self, config: Config) -> Compensator:
         return build_compensator(config, NullSink(), loop_class=self.loop_class)
@@ -403,6 +405,12 @@ class Daemon:
             except ValueError:
                 log.warning("reload: law state could not be carried over; C^ from C^0")
         bus_changed = config.bus != self.config.bus
+        priority = config.loop.realtime_priority
+        if priority != self.config.loop.realtime_priority:  # reload runs on the loop's thread
+            if priority == 0 and self.realtime:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                log.info("loop thread back to normal scheduling")
+            self.realtime = enter_realtime(priority)
         comp.loop.sink = self.link
         comp.loop.overruns = self.comp.loop.overruns
         self.comp = comp
@@ -459,6 +467,8 @@ class Daemon:
             target=self.link.reader, args=(self.stop_event,), name="torquecomp-rx", daemon=True
         )
         reader.start()
+        # after the reader starts: a thread inherits its creator's scheduling
+        self.realtime = enter_realtime(self.config.loop.realtime_priority)
         clock = time.monotonic
         t0 = clock()
         schedule = Schedule(t0, self.config.loop.period_s)
@@ -532,6 +542,28 @@ class Daemon:
             self.link.close()
             log.info("stopped: %s", self.status_line())
         return 0
+
+
+def enter_realtime(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO at `priority` (0: leave it). True if it now is.
+
+    The kernel allows it to root, to CAP_SYS_NICE, or up to RLIMIT_RTPRIO (the gateway unit's
+    `LimitRTPRIO=`); refused, the loop runs on with normal scheduling and says so once.
+    """
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as exc:  # not Linux, or not permitted
+        log.warning(
+            "real-time priority %d refused (%s): the loop runs with normal scheduling, "
+            "so its steps wake later under load",
+            priority,
+            exc,
+        )
+        return False
+    log.info("loop thread at real-time priority %d (SCHED_FIFO)", priority)
+    return True
 
 
 def configure_logging(level: str = "INFO") -> None:

@@ -69,6 +69,8 @@ def test_shipped_config_loads_into_frozen_objects(shipped_config) -> None:
         ),
         ("gear_ratios = [4.21,", 'gear_ratios = ["first",', "vehicle.gear_ratios[0]", "'first'", "a number"),
         ("period_s = 0.01", "period_s = 0", "loop.period_s", "0", "between"),
+        ("realtime_priority = 10", "realtime_priority = 100", "loop.realtime_priority", "100", "1-99"),
+        ("realtime_priority = 10", "realtime_priority = 2.5", "loop.realtime_priority", "2.5", "an integer"),
         ("late_multiple = 2.5", "late_multiple = 20.0", "contract.late_multiple", "20.0", "timeout_multiple"),
         ("bitrate = 500000", "bitrate = true", "bus.bitrate", "True", "an integer"),
         ("[loop]", "[lopp]", "lopp", "unknown table", "one of"),

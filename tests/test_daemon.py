@@ -275,3 +275,71 @@ def test_run_with_a_bad_config_is_one_line_exit_2(tmp_path) -> None:
     )
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1 and "no such file" in result.stderr
+
+
+def _thread_policy(native_id: int) -> tuple[int, int]:
+    """(policy, rt_priority) of one of this process's threads, from /proc (fields 41 and 40)."""
+    stat = Path(f"/proc/self/task/{native_id}/stat").read_text()
+    fields = stat[stat.rindex(")") + 2 :].split()
+    return int(fields[38]), int(fields[37])
+
+
+def _realtime_permitted() -> bool:
+    result: list[bool] = []
+
+    def probe() -> None:  # in a scratch thread, so the test process itself stays as it is
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            result.append(True)
+        except (AttributeError, OSError):
+            result.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return result[0]
+
+
+@pytest.mark.skipif(not _realtime_permitted(), reason="SCHED_FIFO not permitted here")
+def test_only_the_loop_thread_runs_at_the_real_time_priority(tmp_path) -> None:
+    config = load_config(daemon_config(tmp_path, f"tc-{os.getpid()}-rt"))
+    assert config.loop.realtime_priority == 10
+    seen: dict[str, tuple[int, int]] = {}
+
+    def on_step(_comp: object, _t_s: float) -> None:
+        if not seen:
+            seen["loop"] = _thread_policy(threading.get_native_id())
+            for t in threading.enumerate():
+                if t.name == "torquecomp-rx" and t.native_id is not None:
+                    seen["reader"] = _thread_policy(t.native_id)
+
+    daemon = Daemon(config, persist=False, on_step=on_step)
+    run_in_thread(daemon, 0.3).join(timeout=3.0)
+    assert daemon.realtime
+    assert seen["loop"] == (os.SCHED_FIFO, 10)
+    assert seen["reader"] == (os.SCHED_OTHER, 0)  # started before: it keeps normal scheduling
+
+
+def test_refused_real_time_priority_is_a_warning_and_the_loop_runs_on(tmp_path, caplog, monkeypatch) -> None:
+    from firmware_py import daemon as daemon_module
+
+    def refuse(*_args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(daemon_module.os, "sched_setscheduler", refuse)
+    config = load_config(daemon_config(tmp_path, f"tc-{os.getpid()}-nort"))
+    daemon = Daemon(config, persist=False)
+    with caplog.at_level("WARNING", logger="torquecomp"):
+        run_in_thread(daemon, 0.3).join(timeout=3.0)
+    assert not daemon.realtime and daemon.comp.loop.steps >= 20
+    assert any("real-time priority 10 refused" in r.getMessage() for r in caplog.records)
+
+
+def test_realtime_priority_zero_leaves_scheduling_alone(monkeypatch) -> None:
+    from firmware_py import daemon as daemon_module
+
+    calls: list[object] = []
+    monkeypatch.setattr(daemon_module.os, "sched_setscheduler", lambda *a: calls.append(a))
+    assert daemon_module.enter_realtime(0) is False and calls == []
+    assert daemon_module.enter_realtime(7) is True
+    assert calls[0][:2] == (0, os.SCHED_FIFO) and calls[0][2].sched_priority == 7

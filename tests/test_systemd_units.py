@@ -121,12 +121,19 @@ def test_torquecomp_unit_has_the_required_directives(torquecomp: dict[str, list[
         "ProtectControlGroups": "yes",
         "MemoryDenyWriteExecute": "yes",
         "LockPersonality": "yes",
-        "RestrictRealtime": "yes",
         "RestrictNamespaces": "yes",
         "SystemCallArchitectures": "native",
     }.items():
         assert one(u, s, key) == want, key
     assert "@system-service" in values(u, s, "SystemCallFilter")
+    # real time for the loop's thread: no capability, the priority bounded by RLIMIT_RTPRIO at the
+    # shipped configuration's, the one call it needs allowed back from @resources
+    from firmware_py.config import default_config_path, load_config
+
+    assert one(u, s, "RestrictRealtime") == "no"
+    assert int(one(u, s, "LimitRTPRIO")) == load_config(default_config_path()).loop.realtime_priority > 0
+    filters = values(u, s, "SystemCallFilter")
+    assert filters.index("sched_setscheduler") > filters.index("~@privileged @resources")
     # the CAN interface lives in the host's network namespace
     assert values(u, s, "PrivateNetwork") in ([], ["no"])
     assert one(u, "Install", "WantedBy") == "sys-subsystem-net-devices-%i.device"

@@ -132,6 +132,7 @@ class UnitRun:
     after_link_gone: dict[str, str]
     journal: list[dict[str, str]]
     state_saved: bool
+    thread_policies: dict[int, tuple[int, int]]  # thread id -> (policy, rt priority) while running
 
 
 @pytest.fixture(scope="module")
@@ -147,6 +148,8 @@ def unit() -> UnitRun:
     uid_line = next(ln for ln in Path(f"/proc/{started['MainPID']}/status").read_text().splitlines()
                     if ln.startswith("Uid:"))  # fmt: skip
     started["uid"] = uid_line.split()[1]
+    time.sleep(0.5)  # the loop's thread switches its policy once the reader runs
+    policies = _thread_policies(started["MainPID"])
     texts = [show("StatusText")["StatusText"]]
     time.sleep(2.5)
     texts.append(show("StatusText")["StatusText"])
@@ -172,7 +175,16 @@ def unit() -> UnitRun:
     )
     sh("ip", "link", "add", "dev", CHANNEL, "type", "vcan", check=False)
     sh("ip", "link", "set", "up", CHANNEL, check=False)
-    return UnitRun(started, texts, pid, after_reload, t_stop, after, gone, entries, STATE.is_file())
+    return UnitRun(started, texts, pid, after_reload, t_stop, after, gone, entries, STATE.is_file(), policies)
+
+
+def _thread_policies(pid: str) -> dict[int, tuple[int, int]]:
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        stat = (task / "stat").read_text()
+        fields = stat[stat.rindex(")") + 2 :].split()
+        out[int(task.name)] = (int(fields[38]), int(fields[37]))  # policy (41), rt_priority (40)
+    return out
 
 
 def _unit_messages(run: UnitRun, pattern: str) -> list[tuple[int, str]]:
@@ -196,6 +208,14 @@ def test_unit_starts_when_the_interface_appears_and_is_ready_after_the_daemon(un
     assert running and started, [m for _, m in _unit_messages(unit, ".")][:20]
     # Type=notify: "Started" only after the daemon said READY=1, which it does after logging "running:"
     assert running[0][0] < started[0][0]
+
+
+def test_the_unit_lets_the_loop_thread_run_at_its_real_time_priority(unit: UnitRun) -> None:
+    # LimitRTPRIO=10 grants the unprivileged daemon SCHED_FIFO 10 for its loop (its main thread)
+    main = int(unit.started_by_device["MainPID"])
+    assert unit.thread_policies[main] == (1, 10), unit.thread_policies  # SCHED_FIFO = 1
+    assert all(p == (0, 0) for tid, p in unit.thread_policies.items() if tid != main), unit.thread_policies
+    assert _unit_messages(unit, r"^loop thread at real-time priority 10 \(SCHED_FIFO\)")
 
 
 def test_status_line_is_the_daemons_status(unit: UnitRun) -> None:
