@@ -407,10 +407,14 @@ class Daemon:
         bus_changed = config.bus != self.config.bus
         priority = config.loop.realtime_priority
         if priority != self.config.loop.realtime_priority:  # reload runs on the loop's thread
-            if priority == 0 and self.realtime:
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-                log.info("loop thread back to normal scheduling")
-            self.realtime = enter_realtime(priority)
+            if priority == 0:
+                if self.realtime:
+                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                    log.info("loop thread back to normal scheduling")
+                self.realtime = False
+            elif enter_realtime(priority):
+                self.realtime = True
+            # refused: the thread keeps the scheduling it had, and `realtime` says which
         comp.loop.sink = self.link
         comp.loop.overruns = self.comp.loop.overruns
         self.comp = comp

@@ -343,3 +343,33 @@ def test_realtime_priority_zero_leaves_scheduling_alone(monkeypatch) -> None:
     assert daemon_module.enter_realtime(0) is False and calls == []
     assert daemon_module.enter_realtime(7) is True
     assert calls[0][:2] == (0, os.SCHED_FIFO) and calls[0][2].sched_priority == 7
+
+
+def test_reload_changes_the_loop_threads_priority(tmp_path, monkeypatch) -> None:
+    from firmware_py import daemon as daemon_module
+
+    calls: list[tuple[int, int]] = []
+    refuse = {"above": 99}
+
+    def setscheduler(pid: int, policy: int, param: os.sched_param) -> None:
+        if param.sched_priority > refuse["above"]:
+            raise PermissionError(1, "Operation not permitted")
+        calls.append((policy, param.sched_priority))
+
+    monkeypatch.setattr(daemon_module.os, "sched_setscheduler", setscheduler)
+    path = daemon_config(tmp_path, f"tc-{os.getpid()}-rtreload")
+    daemon = Daemon(load_config(path), persist=False, config_path=path)
+    assert daemon_module.enter_realtime(daemon.config.loop.realtime_priority)
+    daemon.realtime = True
+    text = path.read_text(encoding="utf-8")
+    path.write_text(text.replace("realtime_priority = 10", "realtime_priority = 0"), encoding="utf-8")
+    daemon.reload()
+    assert calls[-1] == (os.SCHED_OTHER, 0) and not daemon.realtime
+    refuse["above"] = 10
+    path.write_text(text.replace("realtime_priority = 10", "realtime_priority = 20"), encoding="utf-8")
+    daemon.reload()  # refused: normal scheduling, as before
+    assert calls[-1] == (os.SCHED_OTHER, 0) and not daemon.realtime
+    assert daemon.config.loop.realtime_priority == 20
+    path.write_text(text, encoding="utf-8")
+    daemon.reload()
+    assert calls[-1] == (os.SCHED_FIFO, 10) and daemon.realtime
