@@ -51,6 +51,12 @@ class BusConfig:
     bitrate: int = 500_000
     #: Bound of the receive queue between the reader thread and the loop, frames.
     rx_queue_frames: int = 4096
+    #: Time each received frame by the interface's own stamp (SocketCAN: the kernel's receive
+    #: time; python-can's virtual bus: the send), converted to the monotonic clock, instead of the
+    #: reader thread's dequeue time, which lags whenever the reader waits for the CPU. Only for
+    #: socketcan and virtual, whose stamps are wall-clock; an implausible stamp falls back to the
+    #: dequeue time and is counted.
+    frame_timestamps: bool = True
 
     def __post_init__(self) -> None:
         if self.bitrate <= 0:

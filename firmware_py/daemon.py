@@ -1,7 +1,8 @@
 """The gateway daemon: the compensator loop on a live python-can bus, under systemd.
 
 Threads: a reader thread receives frames (kernel-filtered to the mapped IDs where
-the interface supports it) into a bounded queue, stamped with the monotonic clock;
+the interface supports it) into a bounded queue, stamped with the monotonic clock
+(by the interface's own receive time where it has one, `BusConfig.frame_timestamps`);
 the main thread runs the loop on an absolute 10 ms grid of the same clock, drains
 the queue, steps, and sends the output frames; a saver thread writes the learned
 state to disk so that fsync never delays a step.
@@ -45,6 +46,12 @@ log = logging.getLogger("torquecomp")
 
 #: GIL switch interval while the daemon runs, s (CPython's default is 0.005).
 SWITCH_INTERVAL_S = 0.0005
+#: Interfaces whose frame timestamps are wall-clock receive (or send) times (`time.time()`).
+WALL_CLOCK_STAMPS = frozenset({"socketcan", "virtual"})
+#: A frame's own stamp is used if it lies this far behind the dequeue time at most, s.
+MAX_STAMP_AGE_S = 2.0
+#: ... and at most this far ahead of it (the two clocks read a few µs apart), s.
+MAX_STAMP_LEAD_S = 0.001
 #: Send back-off after a failed transmission, s: first and longest wait.
 BACKOFF_MIN_S = 0.01
 BACKOFF_MAX_S = 1.0
@@ -100,6 +107,9 @@ class BusLink:
         self.rx_limit = config.bus.rx_queue_frames
         self.rx_frames = 0
         self.rx_dropped = 0
+        #: Frames whose own timestamp was unusable (timed at dequeue instead).
+        self.stamp_fallbacks = 0
+        self.wall_clock: Callable[[], float] = time.time
         self.send_errors = 0
         self.bus_errors = 0
         self.reopens = 0
@@ -211,8 +221,21 @@ class BusLink:
                 self.rx_dropped += 1
                 continue
             key = msg.arbitration_id | EXTENDED_FLAG if msg.is_extended_id else msg.arbitration_id
-            self.rx_queue.append((self.clock(), key, bytes(msg.data)))
+            self.rx_queue.append((self._receive_time(msg.timestamp), key, bytes(msg.data)))
             self.rx_frames += 1
+
+    def _receive_time(self, stamp: float) -> float:
+        """A frame's receive time on the monotonic clock, s: its own wall-clock `stamp` converted
+        (where the interface has one), else now."""
+        now = self.clock()
+        bus = self.config.bus
+        if not (bus.frame_timestamps and bus.interface in WALL_CLOCK_STAMPS):
+            return now
+        t = stamp - (self.wall_clock() - now)
+        if now - MAX_STAMP_AGE_S <= t <= now + MAX_STAMP_LEAD_S:
+            return t if t < now else now
+        self.stamp_fallbacks += 1  # no stamp (0), another clock, or the wall clock stepped
+        return now
 
     # -- sending (loop thread) ----------------------------------------------------------------------
 

@@ -65,6 +65,7 @@ def test_short_hil_run_on_the_virtual_bus(tmp_path) -> None:
     ):
         assert key in r
     assert r["mapped_frames_sent"] == 6 * 600 and r["dropped_mapped_frames"] == 0
+    assert r["rx_stamp_fallbacks"] == 0  # the virtual bus stamps every frame at its send
     assert (tmp_path / "out" / "trajectory.csv").exists() and (tmp_path / "out" / "truth.csv").exists()
 
 

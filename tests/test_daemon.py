@@ -373,3 +373,64 @@ def test_reload_changes_the_loop_threads_priority(tmp_path, monkeypatch) -> None
     path.write_text(text, encoding="utf-8")
     daemon.reload()
     assert calls[-1] == (os.SCHED_FIFO, 10) and daemon.realtime
+
+
+@pytest.mark.parametrize(
+    ("interface", "enabled", "stamp_ago_s", "want_ago_s", "fallback"),
+    [
+        ("virtual", True, 0.004, 0.004, 0),  # the frame's own time, 4 ms before the reader saw it
+        ("socketcan", True, 1.5, 1.5, 0),  # queued in the socket for a while: still its own time
+        ("virtual", True, None, 0.0, 1),  # no stamp (0.0): the dequeue time, counted
+        ("virtual", True, -0.5, 0.0, 1),  # from the future (the wall clock stepped back): counted
+        ("virtual", True, 3.0, 0.0, 1),  # older than MAX_STAMP_AGE_S: another clock, counted
+        ("virtual", False, 0.004, 0.0, 0),  # switched off
+        ("pcan", True, 0.004, 0.0, 0),  # a device clock, not wall-clock: not used
+    ],
+)
+def test_receive_time_is_the_frames_own_stamp_on_the_monotonic_clock(
+    tmp_path, interface, enabled, stamp_ago_s, want_ago_s, fallback
+) -> None:
+    from firmware_py.config import replace_bus
+    from firmware_py.daemon import BusLink
+
+    config = load_config(daemon_config(tmp_path, f"tc-{os.getpid()}-stamp"))
+    bus = dataclasses.replace(replace_bus(config, interface=interface).bus, frame_timestamps=enabled)
+    config = dataclasses.replace(config, bus=bus)
+    link = BusLink(config, (), bus=FlakyBus(), clock=lambda: 500.0)
+    link.wall_clock = lambda: 1.8e9
+    stamp = 0.0 if stamp_ago_s is None else 1.8e9 - stamp_ago_s
+    assert link._receive_time(stamp) == pytest.approx(500.0 - want_ago_s, abs=1e-6)
+    assert link.stamp_fallbacks == fallback
+
+
+def test_reader_queues_frames_at_their_own_stamps(tmp_path) -> None:
+    """End to end on python-can's virtual bus: the sender's stamps, not the reader's wake-ups."""
+    channel = f"tc-{os.getpid()}-stamps"
+    config = load_config(daemon_config(tmp_path, channel))
+    from firmware_py.daemon import BusLink
+
+    ecu = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    link = BusLink(config, (256,))
+    try:
+        link.ensure_open()
+        sent = []
+        for _ in range(5):
+            ecu.send(can.Message(arbitration_id=256, data=bytes(8), is_extended_id=False))
+            sent.append(time.monotonic())
+            time.sleep(0.002)
+        time.sleep(0.05)  # the reader starts late: all five are waiting by now
+        stop = threading.Event()
+        reader = threading.Thread(target=link.reader, args=(stop,), daemon=True)
+        reader.start()
+        deadline = time.monotonic() + 2.0
+        while len(link.rx_queue) < 5 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        stop.set()
+        reader.join(timeout=1.0)
+        stamps = [t for t, _key, _data in link.rx_queue]
+        assert len(stamps) == 5 and link.stamp_fallbacks == 0
+        for t_rx, t_sent in zip(stamps, sent, strict=True):
+            assert abs(t_rx - t_sent) < 0.001  # dequeued ≥ 50 ms later, timed at the send
+    finally:
+        link.close()
+        ecu.shutdown()

@@ -6,7 +6,8 @@
 
 Measured, with the daemon's monotonic clock:
 - latency: for each period in which ECU frames arrived, from the receipt of the last of them
-  (stamped by the reader thread) to the end of the step that sent the Ĉ frame (TQC_1);
+  (its receive time as the loop uses it: the interface's own stamp, on the virtual bus the
+  send; `BusConfig.frame_timestamps`) to the end of the step that sent the Ĉ frame (TQC_1);
 - jitter: how late each step woke up against its absolute 10 ms grid;
 - overruns: periods the loop missed; dropped mapped frames: ECU frames the simulator sent on
   mapped identifiers minus the frames that reached the codec.
@@ -233,6 +234,7 @@ def run_hil(
         "mapped_frames_received": reached,
         "dropped_mapped_frames": mapped_sent - reached,
         "rx_queue_dropped": daemon.link.rx_dropped,
+        "rx_stamp_fallbacks": daemon.link.stamp_fallbacks,
         "rejected": codec.rejection_counts(),
         "simulator": sim_stats,
         "targets": {"jitter_ms_p99_max": 1.0, "overruns": 0, "dropped_mapped_frames": 0},
