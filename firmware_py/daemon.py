@@ -93,7 +93,10 @@ class BusLink:
         keys: tuple[int, ...],
         bus: Any | None = None,
         clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] | None = None,
     ) -> None:
+        """`wall_clock` relates frames' wall-clock stamps to `clock`: `time.time` by default with
+        the monotonic clock, none (frames timed at dequeue) with any other `clock`."""
         import can
 
         self._can = can
@@ -109,7 +112,9 @@ class BusLink:
         self.rx_dropped = 0
         #: Frames whose own timestamp was unusable (timed at dequeue instead).
         self.stamp_fallbacks = 0
-        self.wall_clock: Callable[[], float] = time.time
+        if wall_clock is None and clock is time.monotonic:
+            wall_clock = time.time
+        self.wall_clock = wall_clock
         self.send_errors = 0
         self.bus_errors = 0
         self.reopens = 0
@@ -229,9 +234,10 @@ class BusLink:
         (where the interface has one), else now."""
         now = self.clock()
         bus = self.config.bus
-        if not (bus.frame_timestamps and bus.interface in WALL_CLOCK_STAMPS):
+        wall = self.wall_clock
+        if wall is None or not (bus.frame_timestamps and bus.interface in WALL_CLOCK_STAMPS):
             return now
-        t = stamp - (self.wall_clock() - now)
+        t = stamp - (wall() - now)
         if now - MAX_STAMP_AGE_S <= t <= now + MAX_STAMP_LEAD_S:
             return t if t < now else now
         self.stamp_fallbacks += 1  # no stamp (0), another clock, or the wall clock stepped
@@ -370,7 +376,9 @@ class Daemon:
         self.comp.loop.sink = self.link
         self.timing = Timing([0.0] * 65536)
         self.saver: StateSaver | None = None
-        #: True while the loop's thread runs under SCHED_FIFO (`LoopConfig.realtime_priority`).
+        #: The loop thread's SCHED_FIFO priority in force (0: normal scheduling), and whether it is
+        #: under SCHED_FIFO at all (`LoopConfig.realtime_priority` is only what was asked for).
+        self.realtime_priority = 0
         self.realtime = False
 
     def _build(self, config: Config) -> Compensator:
@@ -427,17 +435,13 @@ class Daemon:
                 comp.estimator.import_state(old_state)
             except ValueError:
                 log.warning("reload: law state could not be carried over; C^ from C^0")
-        bus_changed = config.bus != self.config.bus
+        # frame_timestamps is read by the reader as it goes: no reason to reopen the bus
+        bus_changed = dataclasses.replace(config.bus, frame_timestamps=False) != dataclasses.replace(
+            self.config.bus, frame_timestamps=False
+        )
         priority = config.loop.realtime_priority
         if priority != self.config.loop.realtime_priority:  # reload runs on the loop's thread
-            if priority == 0:
-                if self.realtime:
-                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-                    log.info("loop thread back to normal scheduling")
-                self.realtime = False
-            elif enter_realtime(priority):
-                self.realtime = True
-            # refused: the thread keeps the scheduling it had, and `realtime` says which
+            self._set_priority(priority)
         comp.loop.sink = self.link
         comp.loop.overruns = self.comp.loop.overruns
         self.comp = comp
@@ -453,6 +457,21 @@ class Daemon:
             comp.estimator.c_hat,
         )
         self.notifier.ready(self.status_line())
+
+    def _set_priority(self, priority: int) -> None:
+        """Move the calling (loop) thread to `priority`; a refusal keeps what it had."""
+        if priority == 0:
+            if self.realtime:
+                try:
+                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                except OSError as exc:
+                    log.warning("could not return the loop thread to normal scheduling: %s", exc)
+                    return
+                log.info("loop thread back to normal scheduling")
+            self.realtime_priority = 0
+        elif enter_realtime(priority, self.realtime_priority):
+            self.realtime_priority = priority
+        self.realtime = self.realtime_priority > 0
 
     # -- status ----------------------------------------------------------------------------------------
 
@@ -495,7 +514,7 @@ class Daemon:
         )
         reader.start()
         # after the reader starts: a thread inherits its creator's scheduling
-        self.realtime = enter_realtime(self.config.loop.realtime_priority)
+        self._set_priority(self.config.loop.realtime_priority)
         clock = time.monotonic
         t0 = clock()
         schedule = Schedule(t0, self.config.loop.period_s)
@@ -571,23 +590,24 @@ class Daemon:
         return 0
 
 
-def enter_realtime(priority: int) -> bool:
+def enter_realtime(priority: int, current: int = 0) -> bool:
     """Put the calling thread under SCHED_FIFO at `priority` (0: leave it). True if it now is.
 
     The kernel allows it to root, to CAP_SYS_NICE, or up to RLIMIT_RTPRIO (the gateway unit's
-    `LimitRTPRIO=`); refused, the loop runs on with normal scheduling and says so once.
+    `LimitRTPRIO=`); refused, the thread keeps its `current` priority (0: normal scheduling) and
+    the warning says which.
     """
     if priority <= 0:
         return False
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (AttributeError, OSError) as exc:  # not Linux, or not permitted
-        log.warning(
-            "real-time priority %d refused (%s): the loop runs with normal scheduling, "
-            "so its steps wake later under load",
-            priority,
-            exc,
+        keeps = (
+            f"real-time priority {current}"
+            if current
+            else "normal scheduling, so its steps wake later under load"
         )
+        log.warning("real-time priority %d refused (%s): the loop keeps %s", priority, exc, keeps)
         return False
     log.info("loop thread at real-time priority %d (SCHED_FIFO)", priority)
     return True

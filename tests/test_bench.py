@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import statistics
 
 import pytest
 
@@ -88,7 +89,10 @@ def test_perf_bench_on_a_short_log(tmp_path) -> None:
         assert key in r
     assert r["frames"] == 6 * 100 * 60 and r["steps"] == 100 * 60
     assert len(r["replay_1h_s_runs"]) == len(r["cantools_decode_1h_s_runs"]) == r["rounds"] == 3
-    assert min(r["replay_1h_s_runs"]) <= r["replay_1h_s"] <= max(r["replay_1h_s_runs"])
+    assert r["replay_1h_s"] == statistics.median(r["replay_1h_s_runs"])
+    ratios = [f / p for f, p in zip(r["cantools_decode_1h_s_runs"], r["replay_1h_s_runs"], strict=True)]
+    assert r["replay_to_decode_ratio"] == pytest.approx(statistics.median(ratios))
+    assert r["replay_frames_per_s"] == pytest.approx(r["frames"] / (r["replay_1h_s"] * 60 / 3600))
     assert r["alloc_growth_bytes"] == 0 and r["gc_collections"] == 0
     assert "median of 3 rounds" in result.stdout
 

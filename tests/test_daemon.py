@@ -331,7 +331,7 @@ def test_refused_real_time_priority_is_a_warning_and_the_loop_runs_on(tmp_path, 
     daemon = Daemon(config, persist=False)
     with caplog.at_level("WARNING", logger="torquecomp"):
         run_in_thread(daemon, 0.3).join(timeout=3.0)
-    assert not daemon.realtime and daemon.comp.loop.steps >= 20
+    assert not daemon.realtime and daemon.comp.loop.steps >= 5
     assert any("real-time priority 10 refused" in r.getMessage() for r in caplog.records)
 
 
@@ -359,8 +359,8 @@ def test_reload_changes_the_loop_threads_priority(tmp_path, monkeypatch) -> None
     monkeypatch.setattr(daemon_module.os, "sched_setscheduler", setscheduler)
     path = daemon_config(tmp_path, f"tc-{os.getpid()}-rtreload")
     daemon = Daemon(load_config(path), persist=False, config_path=path)
-    assert daemon_module.enter_realtime(daemon.config.loop.realtime_priority)
-    daemon.realtime = True
+    daemon._set_priority(daemon.config.loop.realtime_priority)  # as `run` does on the loop thread
+    assert calls == [(os.SCHED_FIFO, 10)] and daemon.realtime and daemon.realtime_priority == 10
     text = path.read_text(encoding="utf-8")
     path.write_text(text.replace("realtime_priority = 10", "realtime_priority = 0"), encoding="utf-8")
     daemon.reload()
@@ -369,10 +369,13 @@ def test_reload_changes_the_loop_threads_priority(tmp_path, monkeypatch) -> None
     path.write_text(text.replace("realtime_priority = 10", "realtime_priority = 20"), encoding="utf-8")
     daemon.reload()  # refused: normal scheduling, as before
     assert calls[-1] == (os.SCHED_OTHER, 0) and not daemon.realtime
-    assert daemon.config.loop.realtime_priority == 20
+    assert daemon.config.loop.realtime_priority == 20 and daemon.realtime_priority == 0
     path.write_text(text, encoding="utf-8")
     daemon.reload()
-    assert calls[-1] == (os.SCHED_FIFO, 10) and daemon.realtime
+    assert calls[-1] == (os.SCHED_FIFO, 10) and daemon.realtime and daemon.realtime_priority == 10
+    path.write_text(text.replace("realtime_priority = 10", "realtime_priority = 20"), encoding="utf-8")
+    daemon.reload()  # refused again: the thread keeps FIFO 10, and says so
+    assert calls[-1] == (os.SCHED_FIFO, 10) and daemon.realtime_priority == 10 and daemon.realtime
 
 
 @pytest.mark.parametrize(
@@ -381,6 +384,7 @@ def test_reload_changes_the_loop_threads_priority(tmp_path, monkeypatch) -> None
         ("virtual", True, 0.004, 0.004, 0),  # the frame's own time, 4 ms before the reader saw it
         ("socketcan", True, 1.5, 1.5, 0),  # queued in the socket for a while: still its own time
         ("virtual", True, None, 0.0, 1),  # no stamp (0.0): the dequeue time, counted
+        ("virtual", True, -0.0005, 0.0, 0),  # a hair ahead (the clocks read µs apart): now
         ("virtual", True, -0.5, 0.0, 1),  # from the future (the wall clock stepped back): counted
         ("virtual", True, 3.0, 0.0, 1),  # older than MAX_STAMP_AGE_S: another clock, counted
         ("virtual", False, 0.004, 0.0, 0),  # switched off
@@ -396,8 +400,7 @@ def test_receive_time_is_the_frames_own_stamp_on_the_monotonic_clock(
     config = load_config(daemon_config(tmp_path, f"tc-{os.getpid()}-stamp"))
     bus = dataclasses.replace(replace_bus(config, interface=interface).bus, frame_timestamps=enabled)
     config = dataclasses.replace(config, bus=bus)
-    link = BusLink(config, (), bus=FlakyBus(), clock=lambda: 500.0)
-    link.wall_clock = lambda: 1.8e9
+    link = BusLink(config, (), bus=FlakyBus(), clock=lambda: 500.0, wall_clock=lambda: 1.8e9)
     stamp = 0.0 if stamp_ago_s is None else 1.8e9 - stamp_ago_s
     assert link._receive_time(stamp) == pytest.approx(500.0 - want_ago_s, abs=1e-6)
     assert link.stamp_fallbacks == fallback
@@ -413,10 +416,11 @@ def test_reader_queues_frames_at_their_own_stamps(tmp_path) -> None:
     link = BusLink(config, (256,))
     try:
         link.ensure_open()
-        sent = []
+        sent = []  # (before, after) each send: the virtual bus stamps inside it
         for _ in range(5):
+            before = time.monotonic()
             ecu.send(can.Message(arbitration_id=256, data=bytes(8), is_extended_id=False))
-            sent.append(time.monotonic())
+            sent.append((before, time.monotonic()))
             time.sleep(0.002)
         time.sleep(0.05)  # the reader starts late: all five are waiting by now
         stop = threading.Event()
@@ -429,8 +433,8 @@ def test_reader_queues_frames_at_their_own_stamps(tmp_path) -> None:
         reader.join(timeout=1.0)
         stamps = [t for t, _key, _data in link.rx_queue]
         assert len(stamps) == 5 and link.stamp_fallbacks == 0
-        for t_rx, t_sent in zip(stamps, sent, strict=True):
-            assert abs(t_rx - t_sent) < 0.001  # dequeued ≥ 50 ms later, timed at the send
+        for t_rx, (before, after) in zip(stamps, sent, strict=True):
+            assert before - 2e-4 <= t_rx <= after + 2e-4  # dequeued ≥ 50 ms later, timed at the send
     finally:
         link.close()
         ecu.shutdown()

@@ -133,6 +133,8 @@ def test_torquecomp_unit_has_the_required_directives(torquecomp: dict[str, list[
     assert one(u, s, "RestrictRealtime") == "no"
     assert int(one(u, s, "LimitRTPRIO")) == load_config(default_config_path()).loop.realtime_priority > 0
     filters = values(u, s, "SystemCallFilter")
+    # an allow-list first (it sets the default action), then the deny list, then the one call back
+    assert filters[0] == "@system-service"
     assert filters.index("sched_setscheduler") > filters.index("~@privileged @resources")
     # the CAN interface lives in the host's network namespace
     assert values(u, s, "PrivateNetwork") in ([], ["no"])

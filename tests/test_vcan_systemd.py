@@ -148,8 +148,7 @@ def unit() -> UnitRun:
     uid_line = next(ln for ln in Path(f"/proc/{started['MainPID']}/status").read_text().splitlines()
                     if ln.startswith("Uid:"))  # fmt: skip
     started["uid"] = uid_line.split()[1]
-    time.sleep(0.5)  # the loop's thread switches its policy once the reader runs
-    policies = _thread_policies(started["MainPID"])
+    policies = _thread_policies(started["MainPID"])  # set before READY=1, so in force by now
     texts = [show("StatusText")["StatusText"]]
     time.sleep(2.5)
     texts.append(show("StatusText")["StatusText"])
