@@ -127,3 +127,27 @@ def test_metrics_measure_the_drift_while_held() -> None:
     assert m["abs_error"] == 0.0
     constant = metrics(Trajectory(t, array("d", [0.95] * 1001), array("d", [0.9] * 1001), 0, 0, 1))
     assert constant["max_drift_while_held_after_settle"] == 0.0
+
+
+def test_decompose_reproduces_the_replay_and_the_plants_inputs_give_the_ideal_tier() -> None:
+    from firmware_py.config import default_config_path, load_config
+    from firmware_py.laws import DEFAULT_LAW
+    from tools.bench.cases import Case
+    from tools.bench.decompose import decompose, parse_swap
+
+    r = decompose(load_config(default_config_path()), Case("paper", 0.77, 1.0, 1), DEFAULT_LAW, ["all"])
+    assert r["rerun_error"] == r["production_error"]  # the recorded inputs are the replay's, exactly
+    gap = abs(r["production_error"] - r["ideal_error"])
+    assert gap > 0.001  # the production tier does differ here...
+    assert abs(r["swaps"][0]["error"] - r["ideal_error"]) < 0.2 * gap  # ...and the inputs are why
+    assert parse_swap("wheels,motor_torque,wheels") == (
+        "wheel_speed_fl_rad_s",
+        "wheel_speed_fr_rad_s",
+        "wheel_speed_rl_rad_s",
+        "wheel_speed_rr_rad_s",
+        "motor_torque_nm",
+    )
+    with pytest.raises(ValueError, match="unknown swap group 'wheel'"):
+        parse_swap("wheel")
+    result = run_cli("bench", "decompose", "--scenario", "paper", "--swap", "wheel")
+    assert result.returncode == 2 and "unknown swap group" in result.stderr

@@ -67,6 +67,30 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="do not print C^ once a second")
     p.set_defaults(func=_hil)
 
+    p = actions.add_parser(
+        "decompose", help="a production run's error, with chosen inputs swapped for the plant's values"
+    )
+    add_config_option(p)
+    p.add_argument("--scenario", default="wltc", help="simulator scenario (default wltc)")
+    p.add_argument("--c-true", type=float, default=0.9, metavar="X", help="true C at the start (default 0.9)")
+    p.add_argument(
+        "--c-end", type=float, metavar="X", help="true C at the end (an ageing run; default constant)"
+    )
+    p.add_argument("--c0", type=float, default=1.0, metavar="X", help="initial C^ (default 1.0)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--duration", type=float, metavar="S", help="run length, s (default: the scenario's)")
+    p.add_argument("--law", help="adaptive law (default: the default law)")
+    p.add_argument(
+        "--swap",
+        action="append",
+        default=[],
+        metavar="GROUPS",
+        help="a swap set: engine_speed, engine_torque, motor_speed, motor_torque, input_shaft, wheels "
+        "(comma-separated) or all; repeat for more sets",
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.set_defaults(func=_decompose)
+
     p = actions.add_parser("report", help="rebuild the README's Results section from the benches' JSON files")
     p.add_argument("--results", type=Path, default=Path("results"), metavar="DIR")
     p.add_argument("--readme", type=Path, default=Path("README.md"), metavar="FILE")
@@ -87,6 +111,12 @@ def _perf(args: argparse.Namespace) -> int:
 
 def _hil(args: argparse.Namespace) -> int:
     from .hil import main
+
+    return main(config_from(args), args)
+
+
+def _decompose(args: argparse.Namespace) -> int:
+    from .decompose import main
 
     return main(config_from(args), args)
 
