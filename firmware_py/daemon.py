@@ -376,10 +376,9 @@ class Daemon:
         self.comp.loop.sink = self.link
         self.timing = Timing([0.0] * 65536)
         self.saver: StateSaver | None = None
-        #: The loop thread's SCHED_FIFO priority in force (0: normal scheduling), and whether it is
-        #: under SCHED_FIFO at all (`LoopConfig.realtime_priority` is only what was asked for).
+        #: The loop thread's SCHED_FIFO priority in force, 0 for normal scheduling
+        #: (`LoopConfig.realtime_priority` is only what was asked for).
         self.realtime_priority = 0
-        self.realtime = False
 
     def _build(self, config: Config) -> Compensator:
         return build_compensator(config, NullSink(), loop_class=self.loop_class)
@@ -471,7 +470,11 @@ class Daemon:
             self.realtime_priority = 0
         elif enter_realtime(priority, self.realtime_priority):
             self.realtime_priority = priority
-        self.realtime = self.realtime_priority > 0
+
+    @property
+    def realtime(self) -> bool:
+        """True while the loop's thread runs under SCHED_FIFO."""
+        return self.realtime_priority > 0
 
     # -- status ----------------------------------------------------------------------------------------
 

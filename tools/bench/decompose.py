@@ -28,6 +28,7 @@ from firmware_py.estimator import Estimator
 from firmware_py.loop import NullSink, replay_frames
 from firmware_py.measurement import Measurement
 from firmware_py.wiring import build_compensator, with_estimator_overrides
+from vcan_sim.candump import DEFAULT_EPOCH_S
 
 from .cases import _NAMES, TICK_S, Case, SimRun, run_ideal, simulate
 
@@ -73,8 +74,6 @@ class _Tap:
 
 def record(config: Config, run: SimRun, law: str) -> Recording:
     """Replay `run`'s frames as the production tier does, recording every estimator step."""
-    from vcan_sim.candump import DEFAULT_EPOCH_S
-
     cfg = with_estimator_overrides(config, law, run.case.c0)
     comp = build_compensator(cfg, NullSink())
     loop = comp.loop
