@@ -2,8 +2,9 @@
 
 `read_frames(path, stats)` yields ``(t_s, key, data)`` per data frame, where `key`
 is `codec.key_of(arbitration_id, is_extended)`. Candump logs (``.log``,
-``.log.gz``) are parsed here, so that a malformed line is counted in
-`stats.malformed` and skipped rather than ending the read. Other formats (``.asc``,
+``.log.gz``) are read in blocks of whole lines and parsed by `firmware_py.candump`, so
+that a malformed line is counted in `stats.malformed` and skipped rather than ending
+the read; a ``.gz`` that breaks off ends the read with `stats.error` set. Other formats (``.asc``,
 ``.blf``, ``.trc``, ``.csv``, ``.db``, ``.mf4`` and their ``.gz`` where python-can
 supports it) go through `can.LogReader`; an error inside such a file ends the read
 with `stats.error` set (those readers cannot resume), and the frames before it count.
@@ -13,17 +14,16 @@ Remote and error frames are counted in `stats.skipped` and not yielded.
 from __future__ import annotations
 
 import gzip
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
 
+from .candump import parse_block
 from .codec import EXTENDED_FLAG
 from .errors import LogFormatError
 
 #: Suffixes python-can's LogReader understands (besides candump .log, read here).
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".trc", ".csv", ".db", ".mf4")
-_CAN_ERR_FLAG = 0x2000_0000
 
 
 @dataclass(slots=True)
@@ -31,6 +31,8 @@ class LogStats:
     """What reading a log met: data frames yielded, malformed lines, skipped frames, a fatal error."""
 
     frames: int = 0
+    #: Text lines read (candump logs only).
+    lines: int = 0
     malformed: int = 0
     skipped: int = 0
     error: str = ""
@@ -59,12 +61,8 @@ def read_frames(path: str | Path, stats: LogStats) -> Iterator[tuple[float, int,
     suffix, compressed = _suffixes(path)
     stats.size_bytes = 0 if compressed else path.stat().st_size
     if suffix == ".log":
-        with (
-            gzip.open(path, "rt", encoding="ascii", errors="replace")
-            if compressed
-            else path.open("r", encoding="ascii", errors="replace")
-        ) as lines:
-            yield from _read_candump(lines, stats)
+        with gzip.open(path, "rb") if compressed else path.open("rb") as stream:
+            yield from _read_candump(stream.read1, stats, path)
         return
     if suffix not in PYTHON_CAN_SUFFIXES:
         raise LogFormatError(
@@ -74,71 +72,45 @@ def read_frames(path: str | Path, stats: LogStats) -> Iterator[tuple[float, int,
     yield from _read_python_can(path, stats)
 
 
-def _read_candump(lines: IO[str], stats: LogStats) -> Iterator[tuple[float, int, bytes]]:
-    for number, line in enumerate(lines, 1):
-        stats.read_bytes += len(line)
-        line = line.strip()
-        if not line:
+#: Bytes of a candump log parsed at a time (in whole lines).
+CHUNK_BYTES = 1 << 20
+
+
+def _read_candump(
+    read1: Callable[[int], bytes], stats: LogStats, path: Path
+) -> Iterator[tuple[float, int, bytes]]:
+    broken: BaseException | None = None
+    tail = b""
+    while True:
+        pieces: list[bytes] = [tail]
+        size = 0  # new bytes
+        while size < CHUNK_BYTES and broken is None:
+            try:
+                piece = read1(CHUNK_BYTES)
+            except (OSError, EOFError) as exc:  # a corrupt or truncated .gz: keep what came before
+                broken = exc
+                break
+            if not piece:
+                break
+            stats.read_bytes += len(piece)
+            pieces.append(piece)
+            size += len(piece)
+        chunk = b"".join(pieces)
+        at_end = size < CHUNK_BYTES
+        cut = len(chunk) if at_end else chunk.rfind(b"\n") + 1
+        if cut == 0 and not at_end:  # no line ends in this chunk: read on
+            tail = chunk
             continue
-        frame = _parse_candump_line(line)
-        if frame is None:
-            stats.malformed += 1
-            if not stats.first_malformed_line:
-                stats.first_malformed_line = number
-            continue
-        if frame is _SKIP:
-            stats.skipped += 1
-            continue
-        stats.frames += 1
-        yield frame
-
-
-_SKIP = (0.0, -1, b"")
-
-
-def _parse_candump_line(line: str) -> tuple[float, int, bytes] | None:
-    """One candump -L line, ``(ts) channel ID#DATA [R|T]``; None when malformed, `_SKIP` for remote/error."""
-    if line[0] != "(":
-        return None
-    close = line.find(")")
-    if close < 0:
-        return None
-    try:
-        t_s = float(line[1:close])
-    except ValueError:
-        return None
-    parts = line[close + 1 :].split()
-    # python-can's writer appends a direction flag (R received, T transmitted).
-    if len(parts) != 2 and not (len(parts) == 3 and parts[2] in ("R", "T")):
-        return None
-    ident, sep, payload = parts[1].partition("#")
-    if not sep or not ident or len(ident) not in (3, 8):
-        return None
-    try:
-        arbitration_id = int(ident, 16)
-    except ValueError:
-        return None
-    extended = len(ident) == 8
-    if extended and arbitration_id & _CAN_ERR_FLAG:
-        return _SKIP
-    if payload[:1] in ("R", "r"):
-        return _SKIP
-    limit = 8
-    if payload[:1] == "#":  # CAN FD: ##<flags><data>
-        payload = payload[2:]
-        limit = 64
-    if len(payload) % 2:
-        return None
-    try:
-        data = bytes.fromhex(payload)
-    except ValueError:
-        return None
-    if len(data) > limit or t_s != t_s:
-        return None
-    key = (arbitration_id & 0x1FFF_FFFF) | EXTENDED_FLAG if extended else arbitration_id
-    if not extended and arbitration_id > 0x7FF:
-        return None
-    return t_s, key, data
+        block, tail = chunk[:cut], chunk[cut:]
+        if block and not block.endswith(b"\n"):
+            block += b"\n"  # the last line without its newline
+        frames = parse_block(block, stats)
+        stats.frames += len(frames)
+        yield from frames
+        if at_end:
+            break
+    if broken is not None:
+        stats.error = f"{path}: read stopped after {stats.frames} frames: {type(broken).__name__}: {broken}"
 
 
 def _read_python_can(path: Path, stats: LogStats) -> Iterator[tuple[float, int, bytes]]:

@@ -6,6 +6,7 @@ import time
 from array import array
 from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import islice
 from pathlib import Path
 from typing import IO, Any
 
@@ -131,14 +132,17 @@ def run_replay(
 def _with_progress(
     frames: Iterator[tuple[float, int, bytes]], stats: LogStats, every: int = 50_000
 ) -> Iterator[tuple[float, int, bytes]]:
-    """The frames, with a progress bar on a terminal for logs long enough to need one."""
+    """The frames, with a progress bar on a terminal for logs long enough to need one.
+
+    Taken in batches of `every` (itertools runs the batching), so the bar costs nothing per frame.
+    """
     progress: Progress | None = None
-    for i, frame in enumerate(frames, 1):
-        if i % every == 0 and stats.size_bytes:
+    while batch := list(islice(frames, every)):
+        yield from batch
+        if len(batch) == every and stats.size_bytes:
             if progress is None:
                 progress = Progress(stats.size_bytes, "replay")
             progress.update(stats.read_bytes)
-        yield frame
     if progress is not None:
         progress.update(stats.size_bytes)
         progress.close()
