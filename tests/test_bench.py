@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import statistics
 
 import pytest
@@ -151,3 +152,27 @@ def test_decompose_reproduces_the_replay_and_the_plants_inputs_give_the_ideal_ti
         parse_swap("wheel")
     result = run_cli("bench", "decompose", "--scenario", "paper", "--swap", "wheel")
     assert result.returncode == 2 and "unknown swap group" in result.stderr
+
+
+def test_decompose_takes_the_plants_values_at_the_instants_the_loop_aligned_to() -> None:
+    """The swapped-in plant values are those of the recorded inputs' own instants, not a tick off."""
+    from array import array
+
+    from firmware_py.config import default_config_path, load_config
+    from firmware_py.laws import DEFAULT_LAW
+    from tools.bench.cases import Case, simulate
+    from tools.bench.decompose import _SLOTS, _plant_column, record
+
+    run = simulate(Case("paper", 0.77, 1.0, 1))
+    rec = record(load_config(default_config_path()), run, DEFAULT_LAW)
+    i = _SLOTS.index("engine_speed_rad_s")
+    received = [v[i] for v in rec.inputs][1000:5000]  # engine running, speeds changing
+
+    def rms_at(lag_s: float) -> float:
+        times = array("d", (t + lag_s for t in rec.aligned_t_s[1000:5000]))
+        plant = _plant_column(run, "engine_speed_rad_s", times)
+        return math.sqrt(sum((a - b) ** 2 for a, b in zip(received, plant, strict=True)) / len(plant))
+
+    at_zero = rms_at(0.0)
+    assert at_zero < 0.05  # rad/s: quantisation and noise only (0.25 rpm steps)
+    assert at_zero < 0.5 * min(rms_at(-0.01), rms_at(0.01))

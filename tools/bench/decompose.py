@@ -100,7 +100,7 @@ def _plant_column(run: SimRun, name: str, t_s: array) -> list[float]:
     last = len(snaps) - 1
     out = []
     for t in t_s:
-        x = t / TICK_S - 1.0  # snapshot k holds the state at (k + 1) ticks
+        x = t / TICK_S  # snapshot k holds the state at k ticks (`cases.simulate`)
         k = min(max(math.floor(x), 0), last - 1)
         w = min(max(x - k, 0.0), 1.0)
         out.append(snaps[k][j] + w * (snaps[k + 1][j] - snaps[k][j]))
