@@ -5,13 +5,13 @@
 line of the plain shape (a timestamp of digits and one dot, a channel, a 3- or 8-digit hex ID, an
 even number of hex digits up to 8 bytes, python-can's R or T flag or none, single spaces, no other
 whitespace) is parsed column-wise, and every other line, valid or not, goes through `parse_line`,
-so the two agree line for line (tested on generated logs). Measured on the perf bench's hour (2.16 million lines), reading the
-log takes 4.0-4.2 s instead of 7.5 s line by line; what is left is mostly making the Python objects
-of each frame (a float, an int, a bytes, a tuple).
+so the two agree line for line (tested on generated logs). This is about twice as fast as line by
+line; what is left is mostly making each frame's Python objects (a float, an int, a bytes, a tuple).
 """
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
@@ -19,11 +19,14 @@ import numpy.typing as npt
 
 from .codec import EXTENDED_FLAG
 
-_CAN_ERR_FLAG = 0x2000_0000
+_CAN_ERR_FLAG = 0x2000_0000  # SocketCAN's error-frame bit of a 29-bit ID
+_EXT_ID_MASK = 0x1FFF_FFFF
+_MAX_STD_ID = 0x7FF
+_HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
+#: ``(t_s, key, data)``: receive time (s, the log's clock), `codec.key_of` of the ID, payload.
 Frame = tuple[float, int, bytes]
 #: What `parse_line` returns for a remote or error frame (counted as skipped, not yielded).
 SKIP: Frame = (0.0, -1, b"")
-_BLANK: Frame = (0.0, -2, b"")  # an empty or all-whitespace line
 
 
 def parse_line(line: str) -> Frame | None:
@@ -37,17 +40,16 @@ def parse_line(line: str) -> Frame | None:
         t_s = float(line[1:close])
     except ValueError:
         return None
+    if not math.isfinite(t_s):
+        return None
     parts = line[close + 1 :].split()
     # python-can's writer appends a direction flag (R received, T transmitted).
     if len(parts) != 2 and not (len(parts) == 3 and parts[2] in ("R", "T")):
         return None
     ident, sep, payload = parts[1].partition("#")
-    if not sep or not ident or len(ident) not in (3, 8):
+    if not sep or len(ident) not in (3, 8) or not _HEX_DIGITS.issuperset(ident):
         return None
-    try:
-        arbitration_id = int(ident, 16)
-    except ValueError:
-        return None
+    arbitration_id = int(ident, 16)
     extended = len(ident) == 8
     if extended and arbitration_id & _CAN_ERR_FLAG:
         return SKIP
@@ -63,10 +65,10 @@ def parse_line(line: str) -> Frame | None:
         data = bytes.fromhex(payload)
     except ValueError:
         return None
-    if len(data) > limit or t_s != t_s:
+    if len(data) > limit:
         return None
-    key = (arbitration_id & 0x1FFF_FFFF) | EXTENDED_FLAG if extended else arbitration_id
-    if not extended and arbitration_id > 0x7FF:
+    key = (arbitration_id & _EXT_ID_MASK) | EXTENDED_FLAG if extended else arbitration_id
+    if not extended and arbitration_id > _MAX_STD_ID:
         return None
     return t_s, key, data
 
@@ -98,7 +100,8 @@ _Bytes = npt.NDArray[np.uint8]
 
 
 def _positions(a: _Bytes, mask: npt.NDArray[np.bool_], ends: _Ints) -> tuple[_Ints, _Ints, _Ints]:
-    """Where `mask` holds in `a`: the positions, how many per line, and each line's first index."""
+    """Where `mask` holds in `a`: the byte positions, how many fall in each line, and for each line
+    the index into those positions of its first one."""
     positions = np.flatnonzero(mask).astype(np.int64)
     line = np.searchsorted(ends, positions)
     count = np.bincount(line, minlength=len(ends)).astype(np.int64)
@@ -121,13 +124,16 @@ def _gather(a: _Bytes, starts: _Ints, width: int) -> _Bytes:
 
 
 def parse_block(block: bytes, counts: LineCounts) -> list[Frame]:
-    """The frames of `block` (whole lines, each ending in a newline), in order.
+    """The frames of `block`, whole lines (a missing last line end is supplied), in order.
 
-    The block's lines are numbered on from `counts.lines`; its lines, malformed lines and skipped
-    frames are added to `counts`.
+    Lines end as a text file's do: LF, CRLF or a lone CR. They are numbered on from
+    `counts.lines`; the block's lines, malformed lines and skipped frames are added to `counts`.
     """
     first_line = counts.lines + 1
-    if b"\r" in block.replace(b"\r\n", b"\n"):  # a lone CR ends a line too: per line, as text
+    block = block.replace(b"\r\n", b"\n")
+    if block and block[-1:] not in (b"\n", b"\r"):
+        block += b"\n"
+    if b"\r" in block:  # a lone CR ends a line too: per line, as text
         return _parse_text(block, first_line, counts)
     a = np.frombuffer(block, dtype=np.uint8)
     ends = np.flatnonzero(a == _NL).astype(np.int64)
@@ -170,10 +176,10 @@ def parse_block(block: bytes, counts: LineCounts) -> list[Frame]:
         ok = (nibbles != 255).all(axis=1)
         value = (nibbles << (4 * np.arange(width - 1, -1, -1))).sum(axis=1)
         if width == 3:
-            ok &= value <= 0x7FF
+            ok &= value <= _MAX_STD_ID
         else:
             ok &= (value & _CAN_ERR_FLAG) == 0
-            value = (value & 0x1FFF_FFFF) | EXTENDED_FLAG
+            value = (value & _EXT_ID_MASK) | EXTENDED_FLAG
         fast[rows[~ok]] = False
         key[rows[ok]] = value[ok]
     for width in np.unique(data_len[fast]).tolist():
@@ -191,10 +197,7 @@ def parse_block(block: bytes, counts: LineCounts) -> list[Frame]:
     for row in np.flatnonzero(~fast).tolist():
         frames += zip(times[done:row], keys[done:row], payloads[done:row], strict=True)
         done = row + 1
-        frame = _parse_text_line(block[starts[row] : ends[row]].decode("ascii", "replace"))
-        _book(frame, first_line + row, counts)
-        if frame is not None and frame is not SKIP and frame is not _BLANK:
-            frames.append(frame)
+        _take(block[starts[row] : ends[row]].decode("ascii", "replace"), first_line + row, counts, frames)
     frames += zip(times[done:], keys[done:], payloads[done:], strict=True)
     return frames
 
@@ -205,7 +208,7 @@ def _timestamps(chars: _Bytes) -> npt.NDArray[np.float64]:
     digits = chars != _DOT
     scale = width - 1 - np.argmax(chars == _DOT, axis=1)  # digits after the dot
     scale[digits.all(axis=1)] = 0
-    if width - 1 <= 18:  # fits int64; exactness needs < 2**53, checked below
+    if width <= 18:  # at most 18 digits: fits int64; exactness needs < 2**53, checked below
         value = np.zeros(len(chars), dtype=np.int64)
         for j in range(width):
             column = chars[:, j].astype(np.int64) - 48
@@ -219,30 +222,27 @@ def _timestamps(chars: _Bytes) -> npt.NDArray[np.float64]:
     return parsed
 
 
-def _parse_text_line(line: str) -> Frame | None:
-    """`parse_line` on a raw line; `_BLANK` for an empty or all-whitespace one."""
+def _take(line: str, number: int, counts: LineCounts, frames: list[Frame]) -> None:
+    """One raw line, number `number`, through `parse_line`: its frame appended, or it counted."""
     line = line.strip()
-    return parse_line(line) if line else _BLANK
-
-
-def _book(frame: Frame | None, number: int, counts: LineCounts) -> None:
+    if not line:
+        return
+    frame = parse_line(line)
     if frame is None:
         counts.malformed += 1
         if not counts.first_malformed_line:
             counts.first_malformed_line = number
     elif frame is SKIP:
         counts.skipped += 1
+    else:
+        frames.append(frame)
 
 
 def _parse_text(block: bytes, first_line: int, counts: LineCounts) -> list[Frame]:
     """A block with lone carriage returns, line by line as a text file reads it."""
-    text = block.decode("ascii", "replace").replace("\r\n", "\n").replace("\r", "\n")
-    lines = text.split("\n")[:-1]  # the block ends with a newline
+    lines = block.decode("ascii", "replace").replace("\r", "\n").split("\n")[:-1]  # CRLF is LF by now
     counts.lines += len(lines)
-    frames = []
+    frames: list[Frame] = []
     for number, line in enumerate(lines, first_line):
-        frame = _parse_text_line(line)
-        _book(frame, number, counts)
-        if frame is not None and frame is not SKIP and frame is not _BLANK:
-            frames.append(frame)
+        _take(line, number, counts, frames)
     return frames

@@ -14,6 +14,7 @@ Remote and error frames are counted in `stats.skipped` and not yielded.
 from __future__ import annotations
 
 import gzip
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,6 +80,11 @@ CHUNK_BYTES = 1 << 20
 def _read_candump(
     read1: Callable[[int], bytes], stats: LogStats, path: Path
 ) -> Iterator[tuple[float, int, bytes]]:
+    """The frames of a candump log, parsed `CHUNK_BYTES` at a time in whole lines.
+
+    A read that fails (a corrupt or truncated .gz) ends the log with `stats.error` set: the whole
+    lines before it count, a line it cut is dropped.
+    """
     broken: BaseException | None = None
     tail = b""
     while True:
@@ -87,7 +93,7 @@ def _read_candump(
         while size < CHUNK_BYTES and broken is None:
             try:
                 piece = read1(CHUNK_BYTES)
-            except (OSError, EOFError) as exc:  # a corrupt or truncated .gz: keep what came before
+            except (OSError, EOFError, zlib.error) as exc:
                 broken = exc
                 break
             if not piece:
@@ -97,13 +103,14 @@ def _read_candump(
             size += len(piece)
         chunk = b"".join(pieces)
         at_end = size < CHUNK_BYTES
-        cut = len(chunk) if at_end else chunk.rfind(b"\n") + 1
+        # a line ends at LF, CRLF or a lone CR; a CR that is the chunk's last byte may be a CRLF's
+        cut = max(chunk.rfind(b"\n"), chunk.rfind(b"\r", 0, len(chunk) - 1)) + 1
+        if at_end and broken is None:
+            cut = len(chunk)  # the last line, even without its line end
         if cut == 0 and not at_end:  # no line ends in this chunk: read on
             tail = chunk
             continue
         block, tail = chunk[:cut], chunk[cut:]
-        if block and not block.endswith(b"\n"):
-            block += b"\n"  # the last line without its newline
         frames = parse_block(block, stats)
         stats.frames += len(frames)
         yield from frames

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gzip
 import io
 import random
+import zlib
 
 import pytest
 
@@ -83,6 +84,20 @@ ODD_LINES = [
     "(1700000000.000000) vcan0 #00",
     "(1700000000.000000) vcan0 12345678901#00",
     "(123456789012345678901.5) vcan0 100#00",  # more digits than an exact integer holds
+    "(9223372036854775808) vcan0 100#00",  # 2**63: beyond int64
+    "(9999999999999999999) vcan0 100#00",
+    "(999999999999999999) vcan0 100#00",  # 18 digits
+    "(-1.5) vcan0 100#00",
+    "(1e3) vcan0 100#00",
+    "(1.5) vcan0 -12#00",  # int() takes a sign
+    "(1.5) vcan0 +12#00",
+    "(9223372036854775808) vcan0 100#00",  # 2**63: beyond int64
+    "(9999999999999999999) vcan0 100#00",
+    "(999999999999999999) vcan0 100#00",  # 18 digits
+    "(-1.5) vcan0 100#00",
+    "(1e3) vcan0 100#00",
+    "(1.5) vcan0 -12#00",  # int() takes a sign
+    "(1.5) vcan0 +12#00",
     "(1700000000.000000) vcan0 100#0G",
     "(1700000000.000000)vcan0 100#00",
     "(1700000000.000000 vcan0 100#00",
@@ -162,4 +177,60 @@ def test_truncated_gzip_keeps_the_frames_before_the_break(tmp_path) -> None:
 def test_data_ending_in_zero_bytes_and_empty_payloads_survive(tmp_path) -> None:
     raw = b"(1.000000) vcan0 100#0100\n(2.000000) vcan0 101#\n(3.000000) vcan0 1FFFFFFF#0000000000000000\n"
     frames = _assert_same(tmp_path, raw)
-    assert frames == [(1.0, 0x100, b"\x01\x00"), (2.0, 0x101, b""), (3.0, 0x1FFF_FFFF | 0x8000_0000, bytes(8))]
+    assert frames == [
+        (1.0, 0x100, b"\x01\x00"),
+        (2.0, 0x101, b""),
+        (3.0, 0x1FFF_FFFF | 0x8000_0000, bytes(8)),
+    ]
+
+
+def test_signs_prefixes_and_infinite_times_are_malformed() -> None:
+    for line in ("(1.5) vcan0 -12#00", "(1.5) vcan0 0x1#00", "(1.5) vcan0 1_2#00", "(inf) vcan0 100#00"):
+        assert parse_line(line) is None, line
+
+
+def test_corrupt_gzip_ends_the_read_with_an_error_never_a_crash(tmp_path) -> None:
+    raw = _log(random.Random(8), 3000, 0.0) + b"\n"
+    packed = gzip.compress(raw)
+    rng = random.Random(9)
+    errors = 0
+    for _ in range(60):
+        broken = bytearray(packed)
+        i = rng.randrange(10, len(broken) - 8)  # the deflate body
+        broken[i] ^= 1 << rng.randrange(8)
+        path = tmp_path / "x.log.gz"
+        path.write_bytes(bytes(broken))
+        stats = LogStats()
+        frames = list(read_frames(path, stats))  # must not raise
+        assert stats.frames == len(frames)
+        errors += bool(stats.error)
+    assert errors > 30  # most flips are caught by the decoder or the CRC
+
+
+def _sync_flushed_gzip(data: bytes) -> bytes:
+    """A gzip stream of `data` that stops after a sync flush, as a writer killed mid-file leaves it."""
+    c = zlib.compressobj(6, zlib.DEFLATED, 31)
+    return c.compress(data) + c.flush(zlib.Z_SYNC_FLUSH)
+
+
+def test_a_gzip_cut_mid_line_drops_that_line(tmp_path) -> None:
+    line = b"(2.000000) vcan0 123#1122334455667788\n"
+    path = tmp_path / "x.log.gz"
+    path.write_bytes(_sync_flushed_gzip(b"(1.000000) vcan0 123#00\n" + line[:30]))
+    stats = LogStats()
+    assert list(read_frames(path, stats)) == [(1.0, 0x123, b"\x00")]
+    assert stats.error and stats.malformed == 0
+
+
+def test_lone_cr_logs_are_parsed_in_bounded_blocks(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(logs, "CHUNK_BYTES", 4096)
+    sizes: list[int] = []
+    real = logs.parse_block
+
+    def spy(block: bytes, counts: LogStats) -> list[tuple[float, int, bytes]]:
+        sizes.append(len(block))
+        return real(block, counts)
+
+    monkeypatch.setattr(logs, "parse_block", spy)
+    _assert_same(tmp_path, _log(random.Random(10), 5000, 0.02, "\r"))
+    assert len(sizes) > 10 and max(sizes) < 2 * 4096
