@@ -417,7 +417,7 @@ class FrameCodec:
         self._build_tx(dbc, contract, cfg)
         self._rx_list = tuple(self.rx.values())
         #: Frame key -> the message's generated decoder (what `decode` dispatches to; a replay
-        #: loop may call it directly and count a missing key with `count_unknown`).
+        #: loop may call it directly and fall back on `unknown_frame` for a missing key).
         self.decoders: dict[int, Decoder] = {}
         for key, rx in self.rx.items():
             decoder = compile_decoder(rx, self.measurement, self._combine_net)
@@ -591,9 +591,10 @@ class FrameCodec:
             return False
         return decoder(data, t_s)
 
-    def count_unknown(self) -> None:
-        """Count one frame of an unmapped identifier (ignored)."""
+    def unknown_frame(self, data: bytes | bytearray, t_s: float) -> bool:
+        """The decoder of every unmapped identifier: counts the frame, ignores it, returns False."""
         self.unknown_frames += 1
+        return False
 
     def check_timeouts(self, now_s: float) -> None:
         """Update each message's freshness at time `now_s`, s; count fresh-to-stale events; set

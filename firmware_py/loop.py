@@ -19,6 +19,7 @@ tests/test_estimator_alloc.py for the aligner and the estimator).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Iterable
 from typing import Protocol
@@ -88,7 +89,12 @@ class CompensatorLoop:
         self.sink = sink
         self.tx = codec.tx
         self.tx_every = tuple(max(1, round(tx.cycle_s / period_s)) for tx in codec.tx)
-        self._tx_range = range(len(self.tx))
+        # (cadence in steps, encoder, identifier, extended) per output message, for the step
+        plan = []
+        for tx, every in zip(self.tx, self.tx_every, strict=True):
+            assert tx.encode is not None  # compiled by the codec
+            plan.append((every, tx.encode, tx.arbitration_id, tx.is_extended))
+        self._tx_plan = tuple(plan)
         diagnostic = {"rejected_frames", "timeout_events", "overruns", "adapt_periods"}
         carrying = [
             n for tx, n in zip(self.tx, self.tx_every, strict=True) if diagnostic & {f[0] for f in tx.fields}
@@ -139,12 +145,11 @@ class CompensatorLoop:
             out.overruns = self.overruns
             out.adapt_periods = est.adapt_periods
         sent_ok = True
-        for i in self._tx_range:
-            if steps % self.tx_every[i] == 0:
-                tx = self.tx[i]
-                if not self.sink.send(tx.arbitration_id, tx.is_extended, codec.encode(tx), t_s):
-                    self.send_failures += 1
-                    sent_ok = False
+        send = self.sink.send
+        for every, encode, arbitration_id, is_extended in self._tx_plan:
+            if steps % every == 0 and not send(arbitration_id, is_extended, encode(), t_s):
+                self.send_failures += 1
+                sent_ok = False
         self.bus_ok = sent_ok
         self.steps = steps + 1
 
@@ -162,36 +167,40 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
     and restarts the grid at the next frame, rather than stepping through hours.
     """
     period = loop.period_s
-    schedule: Schedule | None = None
-    jumps = 0
     step = loop.step
-    # `FrameCodec.decode` without its call layer (a replay's hot loop)
+    # `FrameCodec.decode` without its call layer (a replay's hot loop); the schedule in locals
     decoder_of = loop.codec.decoders.get
-    unknown = loop.codec.count_unknown
-    for t_s, key, data in frames:
-        if schedule is None:
-            schedule = Schedule(t_s, period)
-        next_s = schedule.next_s
+    unknown = loop.codec.unknown_frame
+    it = iter(frames)
+    first = next(it, None)
+    if first is None:
+        return 0
+    jumps = 0
+    t0_s = first[0]
+    k = 1
+    next_s = t0_s + period
+    early_s = next_s - period - MAX_LOG_GAP_S
+    for t_s, key, data in itertools.chain((first,), it):
         if t_s >= next_s:
             if t_s - next_s > MAX_LOG_GAP_S:
                 step(next_s)
                 step(t_s - period)  # every message is stale by now: timeouts registered
-                schedule = Schedule(t_s, period)
+                t0_s = t_s
+                k = 1
+                next_s = t0_s + period
                 jumps += 1
             else:
                 while t_s >= next_s:
                     step(next_s)
-                    schedule.k += 1
-                    next_s = schedule.t0_s + schedule.k * period
-                schedule.next_s = next_s
-        elif t_s < next_s - period - MAX_LOG_GAP_S:
-            schedule = Schedule(t_s, period)
+                    k += 1
+                    next_s = t0_s + k * period
+            early_s = next_s - period - MAX_LOG_GAP_S
+        elif t_s < early_s:
+            t0_s = t_s
+            k = 1
+            next_s = t0_s + period
+            early_s = next_s - period - MAX_LOG_GAP_S
             jumps += 1
-        decoder = decoder_of(key)
-        if decoder is None:
-            unknown()
-        else:
-            decoder(data, t_s)
-    if schedule is not None:
-        step(schedule.next_s)
+        decoder_of(key, unknown)(data, t_s)
+    step(next_s)
     return jumps
