@@ -48,9 +48,9 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     emit(f"    if len(data) != {rx.length}:")
     emit(f"        rejected[{_LENGTH}] += 1")
     emit("        return False")
-    emit('    le = int.from_bytes(data, "little")')
+    emit('    le = from_bytes(data, "little")')
     if rx.needs_be:
-        emit('    be = int.from_bytes(data, "big")')
+        emit('    be = from_bytes(data, "big")')
     if rx.check_checksum:
         cf = rx.checksum_field
         assert cf is not None
@@ -71,17 +71,29 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
         emit(f"    counter = ({_word(kf.big_endian)} >> {kf.shift}) & {kf.mask}")
         emit("    last = rx.last_counter")
         emit("    rx.last_counter = counter")
-        emit("    if last >= 0:")
+        # the expected successor first (the common case, one branch); an inline successor with a
+        # step that is not a multiple of the modulus never equals `last`, another might
+        repeat_possible = not inline or rx.profile.counter_step % rx.counter_modulus == 0
+        not_repeat = " and counter != last" if repeat_possible else ""
+        emit(f"    if counter == {successor} and last >= 0{not_repeat}:")
+        emit("        fail = rx.counter_fail")
+        emit("        if fail:")
+        emit("            fail -= 1")
+        emit("            rx.counter_fail = fail")
+        emit(f"            if fail >= {limit}:")
+        emit(f"                rejected[{_COUNTER}] += 1")
+        emit("                return False")
+        emit("    elif last >= 0:")
+        emit(f"        fail = min(rx.counter_fail + 1, {limit})")
+        emit("        rx.counter_fail = fail")
         emit("        if counter == last:")
-        emit(f"            rx.counter_fail = min(rx.counter_fail + 1, {limit})")
         emit(f"            rejected[{_COUNTER}] += 1")
         emit("            return False")
-        emit(f"        if counter != {successor}:")
-        emit(f"            rx.counter_fail = min(rx.counter_fail + 1, {limit})")
-        emit("            rx.counter_skips += 1")
-        emit("        elif rx.counter_fail:")
-        emit("            rx.counter_fail -= 1")
-        emit(f"    if rx.counter_fail >= {limit}:")
+        emit("        rx.counter_skips += 1")
+        emit(f"        if fail >= {limit}:")
+        emit(f"            rejected[{_COUNTER}] += 1")
+        emit("            return False")
+        emit(f"    elif rx.counter_fail >= {limit}:")
         emit(f"        rejected[{_COUNTER}] += 1")
         emit("        return False")
     constants: dict[str, Any] = {
@@ -90,6 +102,7 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
         "m": m,
         "check": rx.check,
         "next_counter": rx.profile.next_counter,
+        "from_bytes": int.from_bytes,  # bound once: the attribute lookup is a tenth of a decode
     }
     if rx.linear is not None:
         constants.update(zip(_table_names(rx.linear), rx.linear.tables, strict=True))
@@ -163,20 +176,34 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
 
     Each value: SI times raw-per-SI plus the raw offset, saturated at the field's raw range (a NaN
     becomes the minimum), rounded half to even (Python's `round`), masked and shifted into place.
+    A field whose value equals the one it was last encoded from keeps its bits (the bits are a
+    function of the value, and equal values give equal bits, ±0 included; a NaN never equals
+    itself, so it is always encoded afresh): most fields of a held estimator do not change from
+    one period to the next, and the conversion with its `round` is most of an encoder's work.
     """
-    lines = ["def encode():", "    le = 0"]
-    emit = lines.append
+    fields = list(enumerate(tx.compiled))
     any_be = any(f[1] for f in tx.compiled) or (tx.counter_field is not None and tx.counter_field.big_endian)
-    if any_be:
-        emit("    be = 0")
-    for i, (quantity, big_endian, shift, mask, per_si, raw_offset, lo, hi) in enumerate(tx.compiled):
+    cells = [f"last{i}, bits{i}" for i, _ in fields]
+    lines = ["def make():"]
+    emit = lines.append
+    lines.extend(f"    last{i} = bits{i} = nan" for i, _ in fields)
+    emit("    def encode():")
+    if cells:
+        emit(f"        nonlocal {', '.join(cells)}")
+    for i, (quantity, _big_endian, shift, mask, per_si, raw_offset, lo, hi) in enumerate(tx.compiled):
         raw = f"r{i}"
-        emit(f"    {raw} = {_affine('out.' + quantity, per_si, raw_offset)}")
-        emit(f"    if not {raw} >= {lo!r}:  # also catches NaN")
-        emit(f"        {raw} = {lo!r}")
-        emit(f"    elif {raw} > {hi!r}:")
-        emit(f"        {raw} = {hi!r}")
-        emit(f"    {_word(big_endian)} |= (round({raw}) & {mask}) << {shift}")
+        emit(f"        v = out.{quantity}")
+        emit(f"        if v != last{i}:")
+        emit(f"            {raw} = {_affine('v', per_si, raw_offset)}")
+        emit(f"            if not {raw} >= {lo!r}:  # also catches NaN")
+        emit(f"                {raw} = {lo!r}")
+        emit(f"            elif {raw} > {hi!r}:")
+        emit(f"                {raw} = {hi!r}")
+        emit(f"            bits{i} = (round({raw}) & {mask}) << {shift}")
+        emit(f"            last{i} = v")
+    for word in ("le", "be") if any_be else ("le",):
+        parts = [f"bits{i}" for i, f in fields if _word(f[1]) == word]
+        emit(f"        {word} = {' | '.join(parts) if parts else '0'}")
     kf = tx.counter_field
     if kf is not None:
         inline = type(tx.profile).next_counter is IntegrityProfile.next_counter
@@ -185,24 +212,25 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
             if inline
             else f"next_counter(counter, {tx.counter_modulus})"
         )
-        emit("    counter = tx.counter")
-        emit(f"    {_word(kf.big_endian)} |= counter << {kf.shift}")
-        emit(f"    tx.counter = {successor}")
+        emit("        counter = tx.counter")
+        emit(f"        {_word(kf.big_endian)} |= counter << {kf.shift}")
+        emit(f"        tx.counter = {successor}")
     if any_be:
-        emit(f'    le |= int.from_bytes(be.to_bytes({tx.length}, "big"), "little")')
+        emit(f'        le |= int.from_bytes(be.to_bytes({tx.length}, "big"), "little")')
     cf = tx.checksum_field
     linear = tx.linear if cf is not None and not cf.big_endian else None
     if linear is not None:
         assert cf is not None
-        emit(f"    le |= (({linear.expression('le', _table_names(linear))}) & {cf.mask}) << {cf.shift}")
-    emit(f'    buf[:] = le.to_bytes({tx.length}, "little")  # same length: not reallocated')
+        emit(f"        le |= (({linear.expression('le', _table_names(linear))}) & {cf.mask}) << {cf.shift}")
+    emit(f'        buf[:] = le.to_bytes({tx.length}, "little")  # same length: not reallocated')
     if cf is not None and linear is None:
-        emit("    crc = check(buf)")
+        emit("        crc = check(buf)")
         if tx.checksum_byte >= 0:
-            emit(f"    buf[{tx.checksum_byte}] = crc")
+            emit(f"        buf[{tx.checksum_byte}] = crc")
         else:
-            emit("    insert(buf, checksum_field, crc)")
-    emit("    return buf")
+            emit("        insert(buf, checksum_field, crc)")
+    emit("        return buf")
+    emit("    return encode")
     namespace: dict[str, Any] = {
         "out": out,
         "tx": tx,
@@ -211,13 +239,14 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
         "next_counter": tx.profile.next_counter,
         "insert": insert_field,
         "checksum_field": cf,
+        "nan": math.nan,
     }
     if linear is not None:
         namespace.update(zip(_table_names(linear), linear.tables, strict=True))
     source = "\n".join(lines) + "\n"
     exec(compile(source, f"<torquecomp encoder {tx.name}>", "exec"), namespace)
     tx.source = source
-    encoder: Encoder = namespace["encode"]
+    encoder: Encoder = namespace["make"]()
     return encoder
 
 

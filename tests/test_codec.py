@@ -350,3 +350,75 @@ def test_speed_frames_record_their_receive_times(codec: FrameCodec, build_frame)
     key, data = build_frame("ABS_1", {"WhlSpdFL": 50.0}, 1, corrupt=True)
     assert not codec.decode(key, data, 1.0115)
     assert m.wheel_speed_t_s == 1.0015
+
+
+def test_counter_rule_matches_its_definition_on_random_sequences(
+    codec: FrameCodec, build_frame, shipped_config
+) -> None:
+    """The generated decoder's counter check against the rule as the module docstring states it
+    (opendbc's hysteresis), over random runs of good, repeated and skipped counters with
+    timeouts in between (a timeout forgets the last counter, not the hysteresis)."""
+    limit = shipped_config.contract.counter_fail_limit
+    rng = random.Random(7)
+    last, fail, skips, rejected = -1, 0, 0, 0
+    counter, t_s = 0, 0.0
+    for i in range(3000):
+        roll = rng.random()
+        if roll < 0.02:  # a timeout: 1 s without frames
+            t_s += 1.0
+            codec.check_timeouts(t_s)
+            last = -1
+        if roll < 0.15:
+            pass  # a repeat (stuck sender), or the first frame after a timeout
+        elif roll < 0.35:
+            counter = (counter + rng.randrange(2, 16)) % 16  # a skip
+        else:
+            counter = (counter + 1) % 16
+        t_s += 0.01
+        # the rule
+        expected = True
+        if last >= 0:
+            if counter == last:
+                fail = min(fail + 1, limit)
+                expected = False
+            elif counter != (last + 1) % 16:
+                fail = min(fail + 1, limit)
+                skips += 1
+            elif fail:
+                fail -= 1
+        if expected and fail >= limit:
+            expected = False
+        last = counter
+        rejected += not expected
+        got = codec.decode(*build_frame("ENG_1", {"EngSpeed": 1000.0 + i % 100}, counter), t_s)
+        assert got == expected, i
+    row = codec.per_message()["ENG_1"]
+    assert (row["counter"], row["counter_skips"]) == (rejected, skips)
+    assert rejected > 100 and skips > 100  # every branch was taken often
+
+
+@pytest.mark.parametrize("which", ["codec", "other_codec"])
+def test_an_encoder_that_keeps_unchanged_fields_sends_what_a_fresh_one_sends(
+    which: str, request: pytest.FixtureRequest
+) -> None:
+    """The encoders keep a field's bits while its value repeats; over random sequences of values
+    (repeats, NaN, ±0, out of range, integers) every frame equals what a newly compiled encoder,
+    which converts every field, makes of the same values and counter."""
+    from firmware_py.codegen import compile_encoder
+
+    codec: FrameCodec = request.getfixturevalue(which)
+    out = codec.outputs
+    rng = random.Random(11)
+    pool = [0.0, -0.0, 0.7712, 1.5, -55.3, 1e9, -1e9, math.nan, math.inf, 3, 2, 0, 65535, 10**7]
+    names = [name for tx in codec.tx for name, *_ in tx.compiled]
+    for _ in range(400):
+        for name in names:
+            if rng.random() < 0.3:  # most values repeat from one frame to the next
+                setattr(out, name, rng.choice(pool))
+        for tx in codec.tx:
+            counter = tx.counter
+            encode = tx.encode
+            assert encode is not None
+            fresh = bytes(compile_encoder(tx, out)())
+            tx.counter = counter
+            assert bytes(encode()) == fresh, (tx.name, {n: getattr(out, n) for n in names})
