@@ -295,3 +295,22 @@ def test_timing_term_covers_the_whole_motor_frame() -> None:
         errors[covers] = abs(est.c_hat - 0.85)
     assert errors[True] < 0.001  # 0.0008
     assert errors[False] > 0.002  # 0.0026
+
+
+@pytest.mark.parametrize("name", sorted(LAWS))
+@pytest.mark.parametrize("enabled", [True, False])
+def test_a_bad_period_is_refused_before_and_after_good_ones(name: str, enabled: bool) -> None:
+    """`step` refuses a period that is not positive and finite, also after a run of good steps
+    (a law may remember the last good period rather than re-check it) and without moving Ĉ."""
+    law = make_law(name, VEHICLE)
+    m = locked_measurement(50.0, 0.0, 200.0, 200.0 / (3 * 3.5))
+    for bad in (0.0, -0.01, math.nan, math.inf):
+        with pytest.raises(ValueError, match="dt_s"):
+            law.step(m, bad, enabled)
+    for k in range(20):
+        law.step(locked_measurement(50.0 + k, 0.0, 200.0, 200.0 / (3 * 3.5)), 0.01, enabled)
+    state = law.export_state()
+    for bad in (0.0, -0.01, math.nan, math.inf):
+        with pytest.raises(ValueError, match="dt_s"):
+            law.step(m, bad, enabled)
+    assert law.export_state() == state

@@ -167,6 +167,7 @@ class FilteredRlsLaw(Law):
         "_dl_prev",
         "_drift_pending_s",
         "_dt",
+        "_dt_checked",
         "_e_k",
         "_e_kc",
         "_e_l",
@@ -281,6 +282,7 @@ class FilteredRlsLaw(Law):
         self._stretch_valid = False
         self._gear = 0
         self._dt = 0.0
+        self._dt_checked = math.nan  # the last period that passed `check_dt` (NaN: none yet)
         self._dl_prev = 0.0
         self.delay_s = 0.0
         self.uncertainty = math.inf
@@ -549,12 +551,15 @@ class FilteredRlsLaw(Law):
             self._update_figures()
 
     def step(self, m: Measurement, dt_s: float, enabled: bool) -> None:
-        check_dt(dt_s)
+        if dt_s != self._dt_checked:  # a NaN is never equal: always checked
+            check_dt(dt_s)
+            self._dt_checked = dt_s
         self._drift_pending_s += dt_s
         if not enabled:
             if self._running:
                 self._restart()
-            self._drift_held()
+            if self._drift_pending_s >= _DRIFT_LUMP_S:  # (its own test, ahead of the call)
+                self._drift_held()
             self._wait = self._settle_steps
             self.settling = False
             self._hold()
