@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from .codegen import REJECTION_REASONS as REJECTION_REASONS  # re-exported: the reasons, in order
-from .codegen import Decoder, compile_decoder, compile_encoder
+from .codegen import Decoder, TimeoutCheck, compile_decoder, compile_encoder, compile_timeout_check
 from .config import OUTPUT_QUANTITIES, ContractConfig, MessageRule, SignalRef
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
@@ -423,6 +423,8 @@ class FrameCodec:
             decoder = compile_decoder(rx, self.measurement, self._combine_net)
             rx.decode = decoder
             self.decoders[key] = decoder
+        #: `check_timeouts` without its call layer (the loop calls it every step).
+        self.timeout_check: TimeoutCheck = compile_timeout_check(self)
 
     @classmethod
     def from_contract(cls, contract: ContractConfig, vehicle: VehicleParams) -> FrameCodec:
@@ -598,27 +600,9 @@ class FrameCodec:
 
     def check_timeouts(self, now_s: float) -> None:
         """Update each message's freshness at time `now_s`, s; count fresh-to-stale events; set
-        `all_fresh`, `all_valid` and `all_current`."""
-        fresh_all = True
-        valid_all = True
-        current_all = True
-        for rx in self._rx_list:
-            age = now_s - rx.last_rx_s
-            if age > rx.late_s:
-                current_all = False
-            if rx.fresh and age > rx.timeout_s:
-                rx.fresh = False
-                rx.timeouts += 1
-                self.timeout_events += 1
-                rx.last_counter = -1
-            if not rx.fresh:
-                fresh_all = False
-                valid_all = False
-            elif rx.counter_fail >= rx.counter_limit:
-                valid_all = False
-        self.all_fresh = fresh_all
-        self.all_valid = valid_all
-        self.all_current = current_all and fresh_all
+        `all_fresh`, `all_valid` and `all_current`. The work is done by `timeout_check`,
+        generated straight-line code (`firmware_py.codegen.compile_timeout_check`)."""
+        self.timeout_check(now_s)
 
     # -- hot path: encoding ---------------------------------------------------------------------------
 

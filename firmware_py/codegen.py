@@ -18,7 +18,7 @@ from .integrity import IntegrityProfile, LinearChecksum
 from .measurement import SAMPLE_TIMES, Measurement
 
 if TYPE_CHECKING:
-    from .codec import BitField, OutputRecord, RxMessage, TxMessage
+    from .codec import BitField, FrameCodec, OutputRecord, RxMessage, TxMessage
 
 #: Rejection reasons, in the order they are checked (index = the counter slot in ``rx.rejected``).
 REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
@@ -166,6 +166,40 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     rx.source = source
     decoder: Decoder = namespace["decode"]
     return decoder
+
+
+TimeoutCheck = Callable[[float], None]
+
+
+def compile_timeout_check(codec: FrameCodec) -> TimeoutCheck:
+    """`check(now_s)`: `FrameCodec.check_timeouts` as straight-line code, one block per message
+    with its late and timeout thresholds (s) and counter limit as literals."""
+    lines = ["def check(now_s):", "    current = fresh = valid = True"]
+    emit = lines.append
+    namespace: dict[str, Any] = {"codec": codec}
+    for i, rx in enumerate(codec.rx.values()):
+        r = f"rx{i}"
+        namespace[r] = rx
+        emit(f"    age = now_s - {r}.last_rx_s  # {rx.name}")
+        emit(f"    if age > {rx.late_s!r}:")
+        emit("        current = False")
+        emit(f"    if not {r}.fresh:")
+        emit("        fresh = valid = False")
+        emit(f"    elif age > {rx.timeout_s!r}:  # fresh to stale")
+        emit(f"        {r}.fresh = False")
+        emit(f"        {r}.timeouts += 1")
+        emit("        codec.timeout_events += 1")
+        emit(f"        {r}.last_counter = -1")
+        emit("        fresh = valid = False")
+        emit(f"    elif {r}.counter_fail >= {rx.counter_limit}:")
+        emit("        valid = False")
+    emit("    codec.all_fresh = fresh")
+    emit("    codec.all_valid = valid")
+    emit("    codec.all_current = current and fresh")
+    source = "\n".join(lines) + "\n"
+    exec(compile(source, "<torquecomp timeout check>", "exec"), namespace)
+    check: TimeoutCheck = namespace["check"]
+    return check
 
 
 Encoder = Callable[[], bytearray]

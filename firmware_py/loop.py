@@ -121,7 +121,7 @@ class CompensatorLoop:
         """Run one period at time `t_s`, s: timeouts, estimator step, due output frames."""
         codec = self.codec
         est = self.estimator
-        codec.check_timeouts(t_s)
+        codec.timeout_check(t_s)  # `check_timeouts` without its call layer
         m = codec.measurement
         self.aligner.align(m, t_s, self.aligned)
         est.step(

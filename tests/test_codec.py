@@ -422,3 +422,51 @@ def test_an_encoder_that_keeps_unchanged_fields_sends_what_a_fresh_one_sends(
             fresh = bytes(compile_encoder(tx, out)())
             tx.counter = counter
             assert bytes(encode()) == fresh, (tx.name, {n: getattr(out, n) for n in names})
+
+
+def _reference_timeouts(codec: FrameCodec, now_s: float) -> tuple[bool, bool, bool]:
+    """`check_timeouts` as first written: a loop over the messages (the generated check must match)."""
+    fresh_all = valid_all = current_all = True
+    for rx in codec.rx.values():
+        age = now_s - rx.last_rx_s
+        if age > rx.late_s:
+            current_all = False
+        if rx.fresh and age > rx.timeout_s:
+            rx.fresh = False
+            rx.timeouts += 1
+            codec.timeout_events += 1
+            rx.last_counter = -1
+        if not rx.fresh:
+            fresh_all = valid_all = False
+        elif rx.counter_fail >= rx.counter_limit:
+            valid_all = False
+    return fresh_all, valid_all, current_all and fresh_all
+
+
+def test_generated_timeout_check_matches_the_loop_it_replaces(shipped_config, build_frame) -> None:
+    """Two codecs fed the same random traffic (messages dropping out, counters skipping into the
+    hysteresis, checks at random instants): the generated check and the reference loop agree on
+    every flag and counter."""
+    a = FrameCodec.from_contract(shipped_config.contract, shipped_config.vehicle)
+    b = FrameCodec.from_contract(shipped_config.contract, shipped_config.vehicle)
+    names = [rx.name for rx in a.rx.values()]
+    rng = random.Random(5)
+    counters = dict.fromkeys(names, 0)
+    t_s = 0.0
+    seen = set()
+    for _ in range(4000):
+        t_s += 0.2 if rng.random() < 0.05 else rng.uniform(0.0, 0.04)
+        for name in names:
+            if rng.random() < 0.7:
+                counters[name] = (counters[name] + rng.choice([1, 1, 1, 1, 3])) % 16
+                values = {"EngRunning": 1} if name == "ENG_1" else {}
+                key, data = build_frame(name, values, counters[name])
+                assert a.decode(key, data, t_s) == b.decode(key, data, t_s)
+        a.check_timeouts(t_s)
+        flags = _reference_timeouts(b, t_s)
+        assert (a.all_fresh, a.all_valid, a.all_current) == flags
+        assert a.timeout_events == b.timeout_events
+        assert [rx.last_counter for rx in a.rx.values()] == [rx.last_counter for rx in b.rx.values()]
+        seen.add(flags)
+    assert a.per_message() == b.per_message()
+    assert len(seen) >= 4 and a.timeout_events > 50  # the branches were taken
