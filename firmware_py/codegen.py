@@ -31,6 +31,11 @@ def _word(big_endian: bool) -> str:
     return "be" if big_endian else "le"
 
 
+def _bits(word: str, shift: int, mask: int) -> str:
+    """Source of the field at `shift` with `mask` in the integer named `word`."""
+    return f"{word} & {mask}" if shift == 0 else f"({word} >> {shift}) & {mask}"
+
+
 def _table_names(linear: LinearChecksum) -> list[str]:
     return [f"crc_t{j}" for j in range(len(linear.tables))]
 
@@ -55,7 +60,7 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
         cf = rx.checksum_field
         assert cf is not None
         expected = rx.linear.expression("le", _table_names(rx.linear)) if rx.linear else "check(data)"
-        emit(f"    if ({_word(cf.big_endian)} >> {cf.shift}) & {cf.mask} != {expected}:")
+        emit(f"    if {_bits(_word(cf.big_endian), cf.shift, cf.mask)} != {expected}:")
         emit(f"        rejected[{_CHECKSUM}] += 1")
         emit("        return False")
     if rx.check_counter:
@@ -68,7 +73,7 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             else f"next_counter(last, {rx.counter_modulus})"
         )
         limit = rx.counter_limit
-        emit(f"    counter = ({_word(kf.big_endian)} >> {kf.shift}) & {kf.mask}")
+        emit(f"    counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
         emit("    last = rx.last_counter")
         emit("    rx.last_counter = counter")
         # the expected successor first (the common case, one branch); an inline successor with a
@@ -108,7 +113,7 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
         constants.update(zip(_table_names(rx.linear), rx.linear.tables, strict=True))
     for i, f in enumerate(rx.fields):
         raw, value = f"r{i}", f"v{i}"
-        emit(f"    {raw} = ({_word(f.big_endian)} >> {f.shift}) & {f.mask}")
+        emit(f"    {raw} = {_bits(_word(f.big_endian), f.shift, f.mask)}")
         if f.is_float:
             constants[f"unpack{i}"] = f.float_struct.unpack
             constants[f"pack{i}"] = f.int_struct.pack
@@ -122,10 +127,15 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
         conditions = []
         natural_lo = -(f.modulus // 2) if f.sign_bit else 0
         natural_hi = (f.modulus // 2 - 1) if f.sign_bit else f.mask
-        if f.is_float or f.raw_min > natural_lo:
-            conditions.append(f"{raw} < {f.raw_min!r}")
-        if f.is_float or f.raw_max < natural_hi:
-            conditions.append(f"{raw} > {f.raw_max!r}")
+        # an integer raw value against integer bounds (the same test: r < x ⟺ r < ⌈x⌉, r > x ⟺
+        # r > ⌊x⌋ for integer r), which CPython compares without the mixed-type path
+        if f.is_float:
+            conditions += [f"{raw} < {f.raw_min!r}", f"{raw} > {f.raw_max!r}"]
+        else:
+            if f.raw_min > natural_lo:
+                conditions.append(f"{raw} < {math.ceil(f.raw_min)}")
+            if f.raw_max < natural_hi:
+                conditions.append(f"{raw} > {math.floor(f.raw_max)}")
         if f.lookup:
             constants[f"lookup{i}"] = f.lookup
             conditions += [f"{raw} < 0", f"{raw} >= {len(f.lookup)}"]

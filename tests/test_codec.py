@@ -470,3 +470,44 @@ def test_generated_timeout_check_matches_the_loop_it_replaces(shipped_config, bu
         seen.add(flags)
     assert a.per_message() == b.per_message()
     assert len(seen) >= 4 and a.timeout_events > 50  # the branches were taken
+
+
+@pytest.mark.parametrize("which", ["shipped", "other"])
+def test_integer_fields_are_accepted_exactly_up_to_their_dbc_range(
+    which: str, request: pytest.FixtureRequest
+) -> None:
+    """Every mapped integer field at its DBC range's raw bounds and one step beyond them (and at
+    the ends of its bit width): accepted exactly when the DBC range and the mapping's SI limits
+    allow the value."""
+    config = request.getfixturevalue(f"{which}_config")
+    build = request.getfixturevalue("build_frame" if which == "shipped" else "build_other_frame")
+    codec = FrameCodec.from_contract(config.contract, config.vehicle)
+    counters: dict[str, int] = {}
+    tested = 0
+    for rx in codec.rx.values():
+        message = build.db.get_message_by_frame_id(rx.arbitration_id)
+        base = {
+            s.name: (s.minimum if s.minimum is not None and s.minimum > 0 else 0) for s in message.signals
+        }
+        for f in rx.fields:
+            if f.is_float or f.lookup:
+                continue
+            signal = message.get_signal_by_name(config.contract.inputs[f.quantity].signal)
+            lo_bits = -(f.modulus // 2) if f.sign_bit else 0
+            hi_bits = f.modulus // 2 - 1 if f.sign_bit else f.mask
+            candidates = {lo_bits, hi_bits}
+            if signal.minimum is not None and signal.maximum is not None:
+                raw_lo = round((signal.minimum - signal.offset) / signal.scale)
+                raw_hi = round((signal.maximum - signal.offset) / signal.scale)
+                candidates |= {raw_lo - 1, raw_lo, raw_lo + 1, raw_hi - 1, raw_hi, raw_hi + 1}
+            for raw in sorted(r for r in candidates if lo_bits <= r <= hi_bits):
+                phys = raw * signal.scale + signal.offset
+                in_dbc = signal.minimum is None or signal.minimum <= phys <= signal.maximum
+                si = raw * f.gain + f.bias
+                expected = in_dbc and f.si_min <= si <= f.si_max
+                counters[rx.name] = (counters.get(rx.name, -1) + 1) % rx.counter_modulus
+                key, data = build(rx.name, base | {signal.name: phys}, counters[rx.name])
+                got = codec.decode(key, data, 0.01 * tested)
+                assert got == expected, (rx.name, signal.name, raw, phys, codec.per_message()[rx.name])
+                tested += 1
+    assert tested > 40
