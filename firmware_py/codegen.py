@@ -155,7 +155,9 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             emit(f"        rejected[{_RANGE}] += 1")
             emit("        return False")
     for i, f in enumerate(rx.fields):
-        emit(f"    m.{f.quantity} = {f'int(v{i})' if f.is_int else f'v{i}'}")
+        # an integer quantity: `int()` unless the value is the raw integer itself
+        already_int = not f.lookup and not f.is_float and f.gain == 1.0 and f.bias == 0.0
+        emit(f"    m.{f.quantity} = {f'int(v{i})' if f.is_int and not already_int else f'v{i}'}")
     if combine_net and rx.has_net_parts:
         emit(
             "    m.engine_torque_nominal_nm = m.engine_torque_indicated_nm + m.isg_torque_nm"
@@ -236,6 +238,8 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
         emit(f"        nonlocal {', '.join(cells)}")
     for i, (quantity, _big_endian, shift, mask, per_si, raw_offset, lo, hi) in enumerate(tx.compiled):
         raw = f"r{i}"
+        if per_si != 1.0 or raw_offset != 0.0:  # a float after the conversion: float bounds
+            lo, hi = (float(b) if float(b) == b else b for b in (lo, hi))
         emit(f"        v = out.{quantity}")
         emit(f"        if v != last{i}:")
         emit(f"            {raw} = {_affine('v', per_si, raw_offset)}")
