@@ -6,6 +6,14 @@ bool`` whose constants are literals, as cantools compiles its codecs when a data
 loads. The function runs the checks of `firmware_py.codec` in the same order, counts a
 rejection in ``rx.rejected`` and returns False before any value is written, or writes
 every value and returns True. Its source is kept in ``rx.source`` for inspection.
+
+An integer field of up to `TABLE_MAX_BITS` bits is decoded by one subscript into a table of
+every bit pattern's value (`value_table`; None where the range rejects it), which replaces the
+sign, range, conversion and limit arithmetic: with the shipped mapping 9 tables, 336k entries,
+about 10 MB held for the process, for 5 % of a replay's instructions. Wider fields and floats
+use the arithmetic. The encoders, the timeout check and (in `firmware_py.align`) the sample
+aligner are generated the same way. What each costs is measured in instructions with
+cachegrind (docs/perf.md), since wall-clock time on a shared machine varies by ±20 %.
 """
 
 from __future__ import annotations
@@ -14,11 +22,13 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from .integrity import IntegrityProfile, LinearChecksum
 from .measurement import SAMPLE_TIMES, Measurement
 
 if TYPE_CHECKING:
-    from .codec import BitField, FrameCodec, OutputRecord, RxMessage, TxMessage
+    from .codec import BitField, FrameCodec, OutputRecord, RxMessage, TxMessage, _Field
 
 #: Rejection reasons, in the order they are checked (index = the counter slot in ``rx.rejected``).
 REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
@@ -44,6 +54,55 @@ def _affine(value: str, gain: float, offset: float) -> str:
     """Source of value·gain + offset, without a factor of 1 or a zero offset."""
     text = value if gain == 1.0 else f"{value} * {gain!r}"
     return text if offset == 0.0 else f"{text} + {offset!r}"
+
+
+#: Integer fields up to this many bits are decoded through a table of all their values.
+TABLE_MAX_BITS = 16
+
+FieldValue = float | int | None
+
+#: Value tables by what makes two fields decode alike (a handful per vehicle, kept for the process).
+_TABLES: dict[tuple[Any, ...], tuple[FieldValue, ...]] = {}
+
+
+def value_table(f: _Field) -> tuple[FieldValue, ...]:
+    """The decoded value of every bit pattern of integer field `f` (index: the pattern), as the
+    generated arithmetic computes it: SI (an int for an integer quantity, or where the conversion
+    is the identity), None where the DBC range, the lookup or the mapping's SI limits reject it.
+    Shared by the fields that decode alike; built with numpy (the same IEEE operations, one
+    rounding each, as the Python expressions: tests/test_codec.py compares the two)."""
+    key = (
+        f.sign_bit,
+        f.modulus,
+        f.mask,
+        f.raw_min,
+        f.raw_max,
+        f.lookup,
+        f.gain,
+        f.bias,
+        f.si_min,
+        f.si_max,
+        f.is_int,
+    )
+    table = _TABLES.get(key)
+    if table is not None:
+        return table
+    bits = np.arange(f.mask + 1, dtype=np.int64)
+    r = np.where(bits & f.sign_bit, bits - f.modulus, bits) if f.sign_bit else bits
+    ok = (r >= f.raw_min) & (r <= f.raw_max)
+    source: Any = r
+    if f.lookup:
+        ok &= (r >= 0) & (r < len(f.lookup))
+        source = np.asarray(f.lookup, dtype=np.float64)[np.clip(r, 0, len(f.lookup) - 1)]
+    value = source if f.gain == 1.0 else source * f.gain
+    if f.bias != 0.0:
+        value = value + f.bias
+    ok &= (value >= f.si_min) & (value <= f.si_max)
+    if f.is_int:
+        value = value.astype(np.int64)  # int(): toward zero
+    table = tuple(v if good else None for v, good in zip(value.tolist(), ok.tolist(), strict=True))
+    _TABLES[key] = table
+    return table
 
 
 def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder:
@@ -111,8 +170,19 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     }
     if rx.linear is not None:
         constants.update(zip(_table_names(rx.linear), rx.linear.tables, strict=True))
+    tabled = set()
     for i, f in enumerate(rx.fields):
         raw, value = f"r{i}", f"v{i}"
+        if not f.is_float and f.mask < 1 << TABLE_MAX_BITS:
+            # every bit pattern's value (None: out of range) looked up: one subscript instead of
+            # the sign, range, conversion and limit arithmetic
+            constants[f"values{i}"] = value_table(f)
+            tabled.add(i)
+            emit(f"    {value} = values{i}[{_bits(_word(f.big_endian), f.shift, f.mask)}]")
+            emit(f"    if {value} is None:")
+            emit(f"        rejected[{_RANGE}] += 1")
+            emit("        return False")
+            continue
         emit(f"    {raw} = {_bits(_word(f.big_endian), f.shift, f.mask)}")
         if f.is_float:
             constants[f"unpack{i}"] = f.float_struct.unpack
@@ -156,7 +226,7 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             emit("        return False")
     for i, f in enumerate(rx.fields):
         # an integer quantity: `int()` unless the value is the raw integer itself
-        already_int = not f.lookup and not f.is_float and f.gain == 1.0 and f.bias == 0.0
+        already_int = i in tabled or (not f.lookup and not f.is_float and f.gain == 1.0 and f.bias == 0.0)
         emit(f"    m.{f.quantity} = {f'int(v{i})' if f.is_int and not already_int else f'v{i}'}")
     if combine_net and rx.has_net_parts:
         emit(

@@ -511,3 +511,52 @@ def test_integer_fields_are_accepted_exactly_up_to_their_dbc_range(
                 assert got == expected, (rx.name, signal.name, raw, phys, codec.per_message()[rx.name])
                 tested += 1
     assert tested > 40
+
+
+@pytest.mark.parametrize("which", ["shipped", "other"])
+def test_value_tables_decode_as_the_arithmetic_does(
+    which: str, request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Integer fields decode through tables of every bit pattern's value; a codec compiled
+    without them (the arithmetic path, as wide fields use) accepts, rejects and decodes random
+    raw payloads (in and out of every field's range, valid counters and checksums) identically."""
+    from firmware_py import codegen
+
+    config = request.getfixturevalue(f"{which}_config")
+    db = request.getfixturevalue("build_frame" if which == "shipped" else "build_other_frame").db
+    tabled = FrameCodec.from_contract(config.contract, config.vehicle)
+    monkeypatch.setattr(codegen, "TABLE_MAX_BITS", 0)
+    arithmetic = FrameCodec.from_contract(config.contract, config.vehicle)
+    assert "values0[" in next(iter(tabled.rx.values())).source
+    assert "values0[" not in next(iter(arithmetic.rx.values())).source
+    rng = random.Random(3)
+    contract = config.contract
+    accepted = 0
+    for rx in tabled.rx.values():
+        message = db.get_message_by_frame_id(rx.arbitration_id)
+        for n in range(1500):
+            raw = {}
+            for s in message.signals:
+                lo, hi = (
+                    (-(1 << (s.length - 1)), (1 << (s.length - 1)) - 1)
+                    if s.is_signed
+                    else (0, (1 << s.length) - 1)
+                )
+                if s.minimum is not None and s.maximum is not None and rng.random() < 0.7:
+                    a, b = sorted(((s.minimum - s.offset) / s.scale, (s.maximum - s.offset) / s.scale))
+                    lo, hi = max(lo, math.ceil(a)), min(hi, math.floor(b))
+                raw[s.name] = 0 if s.is_float else rng.randint(lo, hi)
+            raw[contract.counter_signal] = n % rx.counter_modulus
+            raw[contract.checksum_signal] = 0
+            data = bytearray(message.encode(raw, scaling=False, strict=False))
+            cs = rx.profile.checksum(rx.arbitration_id, rx.is_extended, data, rx.keep)
+            raw[contract.checksum_signal] = cs
+            data = bytes(message.encode(raw, scaling=False, strict=False))
+            t_s = 0.01 * n
+            got = tabled.decode(rx.key, data, t_s)
+            assert got == arithmetic.decode(rx.key, data, t_s), (rx.name, raw)
+            assert snapshot(tabled.measurement) == snapshot(arithmetic.measurement)
+            accepted += got
+    assert tabled.per_message() == arithmetic.per_message()
+    rejected = tabled.rejection_counts()["range"]
+    assert accepted > 1000 and rejected > 300, (accepted, rejected)
