@@ -63,42 +63,52 @@ AlignFunction = Callable[[Measurement, float, Measurement], None]
 
 
 def _source() -> str:
-    """The generated `align(src, t_s, dst)` (see `SampleAligner.align`)."""
-    lines = ["def align(src, t_s, dst):", "    t = t_s - delay"]
+    """The generated `make()`, which returns `align(src, t_s, dst)` (see `SampleAligner.align`)
+    with its state (per group the last two sample times, per quantity the last two values) in
+    closure cells: a cell is one instruction to read, a list element three."""
+    lines = ["def make():"]
     emit = lines.append
+    cells = []
+    k = 0
+    for g, (_attribute, quantities) in enumerate(GROUPS):
+        emit(f"    ct{g} = pt{g} = nan")
+        cells += [f"ct{g}", f"pt{g}"]
+        for _ in quantities:
+            emit(f"    cv{k} = pv{k} = 0.0")
+            cells += [f"cv{k}", f"pv{k}"]
+            k += 1
+    emit("    def align(src, t_s, dst):")
+    emit(f"        nonlocal {', '.join(cells)}")
+    emit("        t = t_s - delay")
     i = 0
     for g, (attribute, quantities) in enumerate(GROUPS):
-        idx = list(range(i, i + len(quantities)))
+        pairs = list(zip(quantities, range(i, i + len(quantities)), strict=True))
         i += len(quantities)
-        pairs = list(zip(quantities, idx, strict=True))
-        emit(f"    tg = src.{attribute}")
-        emit("    if tg != tg:  # no receive time: as received")
-        for q, _ in pairs:
-            emit(f"        dst.{q} = src.{q}")
-        emit(f"        dst.{attribute} = nan")
-        emit("    else:")
-        emit(f"        if tg != ct[{g}]:  # a new sample")
-        emit(f"            pt[{g}] = ct[{g}]")
-        emit(f"            ct[{g}] = tg")
-        for q, k in pairs:
-            emit(f"            pv[{k}] = cv[{k}]")
-            emit(f"            cv[{k}] = src.{q}")
-        emit(f"        p = pt[{g}]")
-        emit("        span = tg - p")
-        emit("        if 0.0 < span <= max_span:")
-        emit("            w = (t - p) / span")
-        emit("            if w >= 1.0:")
-        lines.extend(f"                dst.{q} = cv[{k}]" for q, k in pairs)
-        emit("            elif w <= 0.0:")
-        lines.extend(f"                dst.{q} = pv[{k}]" for q, k in pairs)
-        emit("            else:")
-        for q, k in pairs:
-            emit(f"                a = pv[{k}]")
-            emit(f"                dst.{q} = a + w * (cv[{k}] - a)")
-        emit("        else:  # one sample so far, or a gap: the latest")
-        lines.extend(f"            dst.{q} = cv[{k}]" for q, k in pairs)
-        emit(f"        dst.{attribute} = t")
-    lines.extend(f"    dst.{name} = src.{name}" for name in COPIED)
+        emit(f"        tg = src.{attribute}")
+        emit("        if tg != tg:  # no receive time: as received")
+        lines.extend(f"            dst.{q} = src.{q}" for q, _ in pairs)
+        emit(f"            dst.{attribute} = nan")
+        emit("        else:")
+        emit(f"            if tg != ct{g}:  # a new sample")
+        emit(f"                pt{g} = ct{g}")
+        emit(f"                ct{g} = tg")
+        for q, j in pairs:
+            emit(f"                pv{j} = cv{j}")
+            emit(f"                cv{j} = src.{q}")
+        emit(f"            span = tg - pt{g}")
+        emit("            if 0.0 < span <= max_span:")
+        emit(f"                w = (t - pt{g}) / span")
+        emit("                if w >= 1.0:")
+        lines.extend(f"                    dst.{q} = cv{j}" for q, j in pairs)
+        emit("                elif w <= 0.0:")
+        lines.extend(f"                    dst.{q} = pv{j}" for q, j in pairs)
+        emit("                else:")
+        lines.extend(f"                    dst.{q} = pv{j} + w * (cv{j} - pv{j})" for q, j in pairs)
+        emit("            else:  # one sample so far, or a gap: the latest")
+        lines.extend(f"                dst.{q} = cv{j}" for q, j in pairs)
+        emit(f"            dst.{attribute} = t")
+    lines.extend(f"        dst.{name} = src.{name}" for name in COPIED)
+    emit("    return align")
     return "\n".join(lines) + "\n"
 
 
@@ -112,28 +122,14 @@ class SampleAligner:
             loop's clock); generated straight-line code.
     """
 
-    __slots__ = ("_cur_t", "_cur_v", "_prev_t", "_prev_v", "align", "delay_s", "max_span_s")
+    __slots__ = ("align", "delay_s", "max_span_s")
 
     def __init__(self, delay_s: float, max_span_s: float = 0.1) -> None:
         if not 0.0 <= delay_s < max_span_s:
             raise ValueError("delay_s: must lie in [0, max_span_s)")
         self.delay_s = delay_s
         self.max_span_s = max_span_s
-        # lists, not arrays: they hold the float objects the decoders made, where an array would
-        # box a new one on every read
-        n = len(ALIGNED)
-        self._cur_v: list[float] = [0.0] * n
-        self._prev_v: list[float] = [0.0] * n
-        self._cur_t: list[float] = [_NAN] * len(GROUPS)
-        self._prev_t: list[float] = [_NAN] * len(GROUPS)
-        namespace: dict[str, object] = {
-            "delay": delay_s,
-            "max_span": max_span_s,
-            "nan": _NAN,
-            "ct": self._cur_t,
-            "pt": self._prev_t,
-            "cv": self._cur_v,
-            "pv": self._prev_v,
-        }
+        namespace: dict[str, object] = {"delay": delay_s, "max_span": max_span_s, "nan": _NAN}
         exec(compile(_source(), "<torquecomp sample aligner>", "exec"), namespace)
-        self.align: AlignFunction = namespace["align"]  # type: ignore[assignment]
+        make: Callable[[], AlignFunction] = namespace["make"]  # type: ignore[assignment]
+        self.align: AlignFunction = make()
