@@ -189,8 +189,8 @@ def parse_block(block: bytes, counts: LineCounts) -> list[Frame]:
         fast[rows[~ok]] = False
         packed = (hex_digits[ok, 0::2] << 4 | hex_digits[ok, 1::2]).tobytes()
         size = width // 2
-        count = int(ok.sum())
-        data[rows[ok]] = [packed[i * size : (i + 1) * size] for i in range(count)]
+        # a void dtype's items are the bytes themselves (an "S" dtype would drop trailing zeros)
+        data[rows[ok]] = np.frombuffer(packed, dtype=f"V{size}").tolist() if size else [b""] * int(ok.sum())
     times, keys, payloads = t_s.tolist(), key.tolist(), data.tolist()
     frames: list[Frame] = []
     done = 0

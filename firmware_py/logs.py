@@ -1,7 +1,9 @@
 """Reading CAN logs: candump ``-L`` natively and tolerantly, every other format through python-can.
 
 `read_frames(path, stats)` yields ``(t_s, key, data)`` per data frame, where `key`
-is `codec.key_of(arbitration_id, is_extended)`. Candump logs (``.log``,
+is `codec.key_of(arbitration_id, is_extended)`; `read_frame_blocks` yields the same frames in
+lists (a block of the file at a time), which is what a fast consumer iterates: every Python
+generator between the parser and the loop costs a resumption per frame. Candump logs (``.log``,
 ``.log.gz``) are read in blocks of whole lines and parsed by `firmware_py.candump`, so
 that a malformed line is counted in `stats.malformed` and skipped rather than ending
 the read; a ``.gz`` that breaks off ends the read with `stats.error` set. Other formats (``.asc``,
@@ -14,6 +16,7 @@ Remote and error frames are counted in `stats.skipped` and not yielded.
 from __future__ import annotations
 
 import gzip
+import itertools
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -51,8 +54,19 @@ def _suffixes(path: Path) -> tuple[str, bool]:
     return (suffixes[-1] if suffixes else ""), compressed
 
 
-def read_frames(path: str | Path, stats: LogStats) -> Iterator[tuple[float, int, bytes]]:
-    """Yield ``(t_s, key, data)`` for every data frame of the log at `path`.
+Frame = tuple[float, int, bytes]
+
+
+def read_frames(path: str | Path, stats: LogStats) -> Iterator[Frame]:
+    """Every data frame ``(t_s, key, data)`` of the log at `path`, in order.
+
+    Raises `LogFormatError` at once for a missing file or an unknown suffix.
+    """
+    return itertools.chain.from_iterable(read_frame_blocks(path, stats))
+
+
+def read_frame_blocks(path: str | Path, stats: LogStats) -> Iterator[list[Frame]]:
+    """The frames of `read_frames` in consecutive lists (a block of the file each, never empty).
 
     Raises `LogFormatError` at once for a missing file or an unknown suffix.
     """
@@ -60,27 +74,28 @@ def read_frames(path: str | Path, stats: LogStats) -> Iterator[tuple[float, int,
     if not path.is_file():
         raise LogFormatError(f"{path}: no such log file")
     suffix, compressed = _suffixes(path)
-    stats.size_bytes = 0 if compressed else path.stat().st_size
-    if suffix == ".log":
-        with gzip.open(path, "rb") if compressed else path.open("rb") as stream:
-            yield from _read_candump(stream.read1, stats, path)
-        return
-    if suffix not in PYTHON_CAN_SUFFIXES:
+    if suffix != ".log" and suffix not in PYTHON_CAN_SUFFIXES:
         raise LogFormatError(
             f"{path}: unknown log format {suffix or '(no suffix)'!r}; expected .log (candump -L) or one of "
             f"{', '.join(PYTHON_CAN_SUFFIXES)} (optionally .gz)"
         )
-    yield from _read_python_can(path, stats)
+    stats.size_bytes = 0 if compressed else path.stat().st_size
+    if suffix == ".log":
+        return _read_candump_file(path, compressed, stats)
+    return _read_python_can(path, stats)
+
+
+def _read_candump_file(path: Path, compressed: bool, stats: LogStats) -> Iterator[list[Frame]]:
+    with gzip.open(path, "rb") if compressed else path.open("rb") as stream:
+        yield from _read_candump(stream.read1, stats, path)
 
 
 #: Bytes of a candump log parsed at a time (in whole lines).
 CHUNK_BYTES = 1 << 20
 
 
-def _read_candump(
-    read1: Callable[[int], bytes], stats: LogStats, path: Path
-) -> Iterator[tuple[float, int, bytes]]:
-    """The frames of a candump log, parsed `CHUNK_BYTES` at a time in whole lines.
+def _read_candump(read1: Callable[[int], bytes], stats: LogStats, path: Path) -> Iterator[list[Frame]]:
+    """The frames of a candump log, parsed `CHUNK_BYTES` at a time in whole lines (a list each).
 
     A read that fails (a corrupt or truncated .gz) ends the log with `stats.error` set: the whole
     lines before it count, a line it cut is dropped.
@@ -113,20 +128,26 @@ def _read_candump(
         block, tail = chunk[:cut], chunk[cut:]
         frames = parse_block(block, stats)
         stats.frames += len(frames)
-        yield from frames
+        if frames:
+            yield frames
         if at_end:
             break
     if broken is not None:
         stats.error = f"{path}: read stopped after {stats.frames} frames: {type(broken).__name__}: {broken}"
 
 
-def _read_python_can(path: Path, stats: LogStats) -> Iterator[tuple[float, int, bytes]]:
+#: Frames per list from python-can's readers.
+PYTHON_CAN_BLOCK = 10_000
+
+
+def _read_python_can(path: Path, stats: LogStats) -> Iterator[list[Frame]]:
     import can
 
     try:
         reader = can.LogReader(str(path))
     except Exception as exc:  # python-can raises ValueError, OSError, struct.error, ... for bad files
         raise LogFormatError(f"{path}: cannot open as a log ({exc})") from None
+    block: list[Frame] = []
     try:
         with reader:
             for msg in reader:
@@ -135,6 +156,11 @@ def _read_python_can(path: Path, stats: LogStats) -> Iterator[tuple[float, int, 
                     continue
                 stats.frames += 1
                 key = msg.arbitration_id | EXTENDED_FLAG if msg.is_extended_id else msg.arbitration_id
-                yield float(msg.timestamp), key, bytes(msg.data)
+                block.append((float(msg.timestamp), key, bytes(msg.data)))
+                if len(block) == PYTHON_CAN_BLOCK:
+                    yield block
+                    block = []
     except Exception as exc:  # a corrupt record ends a binary log; keep what came before
         stats.error = f"{path}: read stopped after {stats.frames} frames: {type(exc).__name__}: {exc}"
+    if block:
+        yield block

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 from array import array
 from collections.abc import Iterator
 from dataclasses import dataclass
-from itertools import islice
 from pathlib import Path
 from typing import IO, Any
 
 from .config import Config
-from .logs import LogStats, read_frames
+from .logs import Frame, LogStats, read_frame_blocks
 from .loop import CompensatorLoop, replay_frames
 from .progress import Progress
 from .states import EstReason, EstState
@@ -118,7 +118,8 @@ def run_replay(
             comp.loop.attach_recorder()
         stats = LogStats()
         start = time.perf_counter()
-        jumps = replay_frames(comp.loop, _with_progress(read_frames(log, stats), stats))
+        blocks = _with_progress(read_frame_blocks(log, stats), stats)
+        jumps = replay_frames(comp.loop, itertools.chain.from_iterable(blocks))
         elapsed = time.perf_counter() - start
     finally:
         if stream is not None:
@@ -129,19 +130,21 @@ def run_replay(
     return result
 
 
-def _with_progress(
-    frames: Iterator[tuple[float, int, bytes]], stats: LogStats, every: int = 50_000
-) -> Iterator[tuple[float, int, bytes]]:
-    """The frames, with a progress bar on a terminal for logs long enough to need one.
+#: A log shows a progress bar (on a terminal) once it has yielded more frames than this.
+PROGRESS_AFTER_FRAMES = 50_000
 
-    Taken in batches of `every` (itertools runs the batching), so the bar costs nothing per frame.
-    """
+
+def _with_progress(blocks: Iterator[list[Frame]], stats: LogStats) -> Iterator[list[Frame]]:
+    """The blocks of frames, with a progress bar on a terminal once the log has shown itself long
+    enough to need one (more than `PROGRESS_AFTER_FRAMES`); updated once per block."""
     progress: Progress | None = None
-    while batch := list(islice(frames, every)):
-        yield from batch
-        if len(batch) == every and stats.size_bytes:
-            if progress is None:
-                progress = Progress(stats.size_bytes, "replay")
+    seen = 0
+    for block in blocks:
+        yield block
+        seen += len(block)
+        if progress is None and seen > PROGRESS_AFTER_FRAMES and stats.size_bytes:
+            progress = Progress(stats.size_bytes, "replay")
+        if progress is not None:
             progress.update(stats.read_bytes)
     if progress is not None:
         progress.update(stats.size_bytes)

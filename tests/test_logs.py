@@ -7,8 +7,9 @@ import gzip
 import can
 import pytest
 
+from firmware_py import logs
 from firmware_py.errors import LogFormatError
-from firmware_py.logs import LogStats, read_frames
+from firmware_py.logs import LogStats, read_frame_blocks, read_frames
 
 CANDUMP = """\
 (1700000000.000000) vcan0 100#0102030405060708
@@ -121,3 +122,33 @@ def test_text_logs_report_bytes_read_for_progress(tmp_path) -> None:
     stats = LogStats()
     list(read_frames(path, stats))
     assert stats.size_bytes == path.stat().st_size == stats.read_bytes
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc"])
+def test_frame_blocks_are_the_frames_in_nonempty_lists(tmp_path, monkeypatch, suffix: str) -> None:
+    """`read_frame_blocks` cuts the log into lists (several here: small blocks) whose
+    concatenation is `read_frames`, with the same counts."""
+    monkeypatch.setattr(logs, "CHUNK_BYTES", 256)
+    monkeypatch.setattr(logs, "PYTHON_CAN_BLOCK", 7)
+    path = tmp_path / f"x{suffix}"
+    messages = [
+        can.Message(timestamp=1.0 + 0.01 * i, arbitration_id=0x100 + i % 3, data=bytes([i % 256] * 8))
+        for i in range(100)
+    ]
+    with can.Logger(str(path)) as writer:
+        for msg in messages:
+            writer.on_message_received(msg)
+    a, b = LogStats(), LogStats()
+    blocks = list(read_frame_blocks(path, a))
+    frames = list(read_frames(path, b))
+    assert len(blocks) > 3 and all(blocks)
+    assert [f for block in blocks for f in block] == frames
+    assert len(frames) == 100 and a.frames == b.frames == 100
+
+
+def test_a_missing_or_unknown_log_is_refused_when_asked_for_not_when_read(tmp_path) -> None:
+    with pytest.raises(LogFormatError, match="no such log file"):
+        read_frame_blocks(tmp_path / "missing.log", LogStats())
+    (tmp_path / "x.txt").write_text("", encoding="ascii")
+    with pytest.raises(LogFormatError, match="unknown log format"):
+        read_frames(tmp_path / "x.txt", LogStats())
