@@ -105,6 +105,34 @@ def value_table(f: _Field) -> tuple[FieldValue, ...]:
     return table
 
 
+_SYNDROMES: dict[tuple[Any, ...], tuple[int, ...]] = {}
+
+
+def syndrome_tables(linear: LinearChecksum, shift: int, mask: int) -> tuple[tuple[int, ...], ...]:
+    """Tables S_j over the whole 16-bit chunks of the payload integer such that
+    constant ⊕ S_0[x_0] ⊕ S_1[x_1] ⊕ … is the computed checksum XOR the received one (the field at
+    `shift` with `mask`, little-endian): zero exactly for a valid payload. A chunk the field does
+    not touch keeps its table (its `keep` bits are all set); the others are built once per
+    (table, keep, field)."""
+    tables = []
+    for j, table in enumerate(linear.tables):
+        keep = (linear.keep >> (16 * j)) & 0xFFFF
+        if keep == 0xFFFF:
+            tables.append(table)
+            continue
+        key = (table, keep, shift - 16 * j, mask)
+        built = _SYNDROMES.get(key)
+        if built is None:
+            down = shift - 16 * j  # the field's bits of chunk x: (x << 16j) >> shift
+            built = tuple(
+                table[x & keep] ^ (((x >> down) if down >= 0 else (x << -down)) & mask)
+                for x in range(0x10000)
+            )
+            _SYNDROMES[key] = built
+        tables.append(built)
+    return tuple(tables)
+
+
 def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder:
     """The decoder of `rx`, writing into `m`; `combine_net` recomputes T'_e_net from its parts."""
     lines = ["def decode(data, t_s):"]
@@ -115,11 +143,22 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     emit('    le = from_bytes(data, "little")')
     if rx.needs_be:
         emit('    be = from_bytes(data, "big")')
+    syndrome: tuple[tuple[int, ...], ...] = ()
     if rx.check_checksum:
         cf = rx.checksum_field
         assert cf is not None
-        expected = rx.linear.expression("le", _table_names(rx.linear)) if rx.linear else "check(data)"
-        emit(f"    if {_bits(_word(cf.big_endian), cf.shift, cf.mask)} != {expected}:")
+        if rx.linear is not None and not cf.big_endian:
+            # the received checksum folded into the tables: the payload is valid iff the sum is 0
+            syndrome = syndrome_tables(rx.linear, cf.shift, cf.mask)
+            terms = [str(rx.linear.constant)]
+            for j in range(len(syndrome)):
+                top = 16 * (j + 1) >= 8 * rx.length  # `le` has no bits above this chunk
+                chunk = "le" if j == 0 else f"le >> {16 * j}"
+                terms.append(f"syn{j}[{chunk if top else f'({chunk}) & 65535' if j else 'le & 65535'}]")
+            emit(f"    if {' ^ '.join(terms)}:")
+        else:
+            expected = rx.linear.expression("le", _table_names(rx.linear)) if rx.linear else "check(data)"
+            emit(f"    if {_bits(_word(cf.big_endian), cf.shift, cf.mask)} != {expected}:")
         emit(f"        rejected[{_CHECKSUM}] += 1")
         emit("        return False")
     if rx.check_counter:
@@ -170,6 +209,7 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     }
     if rx.linear is not None:
         constants.update(zip(_table_names(rx.linear), rx.linear.tables, strict=True))
+    constants.update((f"syn{j}", table) for j, table in enumerate(syndrome))
     tabled = set()
     for i, f in enumerate(rx.fields):
         raw, value = f"r{i}", f"v{i}"

@@ -560,3 +560,36 @@ def test_value_tables_decode_as_the_arithmetic_does(
     assert tabled.per_message() == arithmetic.per_message()
     rejected = tabled.rejection_counts()["range"]
     assert accepted > 1000 and rejected > 300, (accepted, rejected)
+
+
+@pytest.mark.parametrize("which", ["codec", "other_codec"])
+def test_checksum_acceptance_matches_the_profile_on_random_payloads(
+    which: str, request: pytest.FixtureRequest
+) -> None:
+    """A payload passes the decoder's checksum test exactly when the integrity profile's own
+    checksum of it equals its checksum field (half the payloads carry the right one)."""
+    codec: FrameCodec = request.getfixturevalue(which)
+    rng = random.Random(17)
+    for rx in codec.rx.values():
+        cf = rx.checksum_field
+        assert cf is not None and rx.check_checksum
+        passed = 0
+        for _ in range(3000):
+            data = bytearray(rng.getrandbits(8) for _ in range(rx.length))
+            right = rx.profile.checksum(rx.arbitration_id, rx.is_extended, data, rx.keep)
+            le, be = int.from_bytes(data, "little"), int.from_bytes(data, "big")
+            if rng.random() < 0.5:  # put the right checksum into its field
+                le = (le & ~(cf.mask << cf.shift)) | (right << cf.shift) if not cf.big_endian else le
+                if cf.big_endian:
+                    be = (be & ~(cf.mask << cf.shift)) | (right << cf.shift)
+                    le = int.from_bytes(be.to_bytes(rx.length, "big"), "little")
+                data = bytearray(le.to_bytes(rx.length, "little"))
+                be = int.from_bytes(data, "big")
+            expected = cf.extract(le, be) == rx.profile.checksum(
+                rx.arbitration_id, rx.is_extended, data, rx.keep
+            )
+            before = rx.rejected[1]
+            codec.decode(rx.key, bytes(data), 0.0)
+            assert (rx.rejected[1] == before) == expected, (rx.name, data.hex())
+            passed += expected
+        assert 1000 < passed < 2000
