@@ -91,6 +91,20 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.set_defaults(func=_decompose)
 
+    p = actions.add_parser(
+        "instructions", help="CPU instructions per replayed frame under cachegrind (needs valgrind)"
+    )
+    p.add_argument("--frames", type=int, default=60_000, metavar="N", help="frames replayed (default 60000)")
+    p.add_argument("--runs", type=int, default=3, metavar="N", help="repetitions (default 3)")
+    p.add_argument(
+        "--mode", choices=("replay", "decode"), default="replay", help="whole loop, or decoding only"
+    )
+    p.add_argument(
+        "--tree", type=Path, metavar="DIR", help="measure another checkout's code (e.g. a git worktree)"
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.set_defaults(func=_instructions)
+
     p = actions.add_parser("report", help="rebuild the README's Results section from the benches' JSON files")
     p.add_argument("--results", type=Path, default=Path("results"), metavar="DIR")
     p.add_argument("--readme", type=Path, default=Path("README.md"), metavar="FILE")
@@ -119,6 +133,12 @@ def _decompose(args: argparse.Namespace) -> int:
     from .decompose import main
 
     return main(config_from(args), args)
+
+
+def _instructions(args: argparse.Namespace) -> int:
+    from .instructions import main
+
+    return main(args.json, args.frames, args.runs, args.mode, args.tree)
 
 
 def _report(args: argparse.Namespace) -> int:
