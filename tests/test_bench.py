@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import statistics
+import subprocess
+import sys
 
 import pytest
 
@@ -176,3 +179,31 @@ def test_decompose_takes_the_plants_values_at_the_instants_the_loop_aligned_to()
     at_zero = rms_at(0.0)
     assert at_zero < 0.05  # rad/s: quantisation and noise only (0.25 rpm steps)
     assert at_zero < 0.5 * min(rms_at(-0.01), rms_at(0.01))
+
+
+@pytest.mark.skipif(
+    shutil.which("valgrind") is None or shutil.which("setarch") is None, reason="needs valgrind and setarch"
+)
+def test_instruction_counts_of_decoding_and_of_the_whole_replay(tmp_path) -> None:
+    """`bench instructions` on a 60 s log: the JSON it promises, and decoding alone counted below
+    the whole replay (by far more than the start-up's run-to-run spread of about 1 %)."""
+    log = tmp_path / "paper.log"
+    sim = subprocess.run(
+        [sys.executable, "-m", "vcan_sim.cli", "--scenario", "paper", "--duration", "60", "--log", str(log)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert sim.returncode == 0, sim.stderr
+    counts = {}
+    for mode in ("replay", "decode"):
+        path = tmp_path / f"{mode}.json"
+        args = ("--log", str(log), "--frames", "30000", "--runs", "1", "--mode", mode, "--json", str(path))
+        result = run_cli("bench", "instructions", *args)
+        assert result.returncode == 0, result.stderr
+        r = json.loads(path.read_text())
+        assert (r["frames"], r["mode"], r["log"], r["first_frame"]) == (30000, mode, str(log), 0)
+        assert r["instructions_per_frame"] == r["instructions_per_frame_runs"][0]
+        counts[mode] = r["instructions_per_frame"]
+        assert f"{mode}: " in result.stdout and "instructions per frame" in result.stdout
+    assert 1000 < counts["decode"] < 0.9 * counts["replay"]

@@ -103,6 +103,15 @@ def add_parser(sub: Any) -> None:
         "--tree", type=Path, metavar="DIR", help="measure another checkout's code (e.g. a git worktree)"
     )
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument(
+        "--log",
+        type=Path,
+        metavar="FILE",
+        help="take the frames from this log (default: the perf bench's hour)",
+    )
+    p.add_argument(
+        "--first", type=int, default=None, metavar="N", help="first frame taken (default: the 30th minute's)"
+    )
     p.set_defaults(func=_instructions)
 
     p = actions.add_parser("report", help="rebuild the README's Results section from the benches' JSON files")
@@ -136,9 +145,10 @@ def _decompose(args: argparse.Namespace) -> int:
 
 
 def _instructions(args: argparse.Namespace) -> int:
-    from .instructions import main
+    from .instructions import FIRST_FRAME, main
 
-    return main(args.json, args.frames, args.runs, args.mode, args.tree)
+    first = args.first if args.first is not None else (0 if args.log else FIRST_FRAME)
+    return main(args.json, args.frames, args.runs, args.mode, args.tree, args.log, first)
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -5,7 +5,8 @@ another process shares the core), which hides a 3 % change; the number of instru
 replay executes does not depend on the neighbours. Method:
 
 - frames: `--frames` consecutive frames of the perf bench's long log from its 30th minute (a
-  drive cycle's mix of EV driving, locked stretches and shifts), pickled once;
+  drive cycle's mix of EV driving, locked stretches and shifts), pickled once; `--log FILE
+  --first N` takes them from another log;
 - a child interpreter (this one) replays them (`replay_frames`, a fresh compensator, `NullSink`),
   or only decodes them (`--mode decode`), under ``valgrind --tool=cachegrind --cache-sim=no``
   with address-space randomisation off (``setarch -R``) and `PYTHONHASHSEED=0`; `--tree DIR`
@@ -13,8 +14,11 @@ replay executes does not depend on the neighbours. Method:
   commit: the same frames, the old code);
 - the same child with zero frames is run too, and its count (start-up, imports, building the
   compensator) subtracted; the difference divided by the frames is the cost per frame;
-- `--runs` repetitions (default 3): mean, min and max. What is left of the run-to-run spread,
-  ±1-3 %, comes from CPython's caches keyed by object addresses.
+- `--runs` repetitions (default 3): mean, min and max. The start-up's own count varies from run
+  to run by about ±1.5 % (1.99-2.05 G instructions in three runs; the cause is not known), and the
+  subtraction leaves that divided by the frames: on 3,000 frames the runs spread by ±8 %, on the
+  default 60,000 frames of the hour three runs agreed to the instruction. Compare on 60,000
+  frames or more.
 
 Needs valgrind (Debian: ``apt-get install valgrind``); about 40 s per run for 60,000 frames.
 """
@@ -85,16 +89,24 @@ def _instructions(frames_file: Path, n: int, mode: str, tree: Path | None) -> in
     return int(found.group(1).replace(",", ""))
 
 
-def run_instructions(n_frames: int, runs: int, mode: str, tree: Path | None = None) -> dict[str, Any]:
+def run_instructions(
+    n_frames: int,
+    runs: int,
+    mode: str,
+    tree: Path | None = None,
+    log: Path | None = None,
+    first: int = FIRST_FRAME,
+) -> dict[str, Any]:
     for tool in ("valgrind", "setarch"):
         if shutil.which(tool) is None:
             raise SystemExit(
                 f"bench instructions: {tool} not found (Debian: apt-get install valgrind util-linux)"
             )
     stats = LogStats()
-    frames = list(islice(read_frames(long_log(), stats), FIRST_FRAME, FIRST_FRAME + n_frames))
+    path = log if log is not None else long_log()
+    frames = list(islice(read_frames(path, stats), first, first + n_frames))
     if len(frames) < n_frames:
-        raise SystemExit(f"bench instructions: the long log has only {FIRST_FRAME + len(frames)} frames")
+        raise SystemExit(f"bench instructions: {path} has only {first + len(frames)} frames")
     with tempfile.TemporaryDirectory() as tmp:
         frames_file = Path(tmp) / "frames.pkl"
         with frames_file.open("wb") as f:
@@ -109,23 +121,32 @@ def run_instructions(n_frames: int, runs: int, mode: str, tree: Path | None = No
         "mode": mode,
         "tree": str(tree) if tree is not None else None,
         "frames": n_frames,
-        "first_frame": FIRST_FRAME,
+        "log": str(path),
+        "first_frame": first,
         "runs": runs,
         "instructions_per_frame": statistics.mean(per_frame),
         "instructions_per_frame_runs": per_frame,
     }
 
 
-def main(json_path: Path | None, n_frames: int, runs: int, mode: str, tree: Path | None) -> int:
+def main(
+    json_path: Path | None,
+    n_frames: int,
+    runs: int,
+    mode: str,
+    tree: Path | None,
+    log: Path | None,
+    first: int,
+) -> int:
     from .machine import machine_info, save_result
 
-    result = run_instructions(n_frames, runs, mode, tree)
+    result = run_instructions(n_frames, runs, mode, tree, log, first)
     result["machine"] = machine_info()
     spread = result["instructions_per_frame_runs"]
     print(
         f"{mode}: {result['instructions_per_frame']:,.0f} instructions per frame "
-        f"(mean of {runs}: {min(spread):,.0f}-{max(spread):,.0f}; {n_frames:,} frames of the bench hour "
-        f"from frame {FIRST_FRAME:,}; cachegrind, ASLR off)"
+        f"(mean of {runs}: {min(spread):,.0f}-{max(spread):,.0f}; {n_frames:,} frames of {result['log']} "
+        f"from frame {result['first_frame']:,}; cachegrind, ASLR off)"
     )
     save_result(json_path, result)
     return 0
