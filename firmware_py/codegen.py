@@ -153,8 +153,8 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             terms = [str(rx.linear.constant)]
             for j in range(len(syndrome)):
                 top = 16 * (j + 1) >= 8 * rx.length  # `le` has no bits above this chunk
-                chunk = "le" if j == 0 else f"le >> {16 * j}"
-                terms.append(f"syn{j}[{chunk if top else f'({chunk}) & 65535' if j else 'le & 65535'}]")
+                chunk = f"le >> {16 * j}" if j else "le"
+                terms.append(f"syn{j}[{chunk if top else _bits('le', 16 * j, 0xFFFF)}]")
             emit(f"    if {' ^ '.join(terms)}:")
         else:
             expected = rx.linear.expression("le", _table_names(rx.linear)) if rx.linear else "check(data)"

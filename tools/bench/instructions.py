@@ -39,6 +39,7 @@ from typing import Any
 
 from firmware_py.logs import LogStats, read_frames
 
+from .machine import machine_info, save_result
 from .perf import long_log
 
 #: The frames start here in the long log (30 minutes of 6 messages at 100 Hz).
@@ -138,8 +139,6 @@ def main(
     log: Path | None,
     first: int,
 ) -> int:
-    from .machine import machine_info, save_result
-
     result = run_instructions(n_frames, runs, mode, tree, log, first)
     result["machine"] = machine_info()
     spread = result["instructions_per_frame_runs"]
