@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import statistics
 import subprocess
@@ -71,6 +72,10 @@ def test_short_hil_run_on_the_virtual_bus(tmp_path) -> None:
         assert key in r
     assert r["mapped_frames_sent"] == 6 * 600 and r["dropped_mapped_frames"] == 0
     assert r["rx_stamp_fallbacks"] == 0  # the virtual bus stamps every frame at its send
+    m = r["machine_stalls"]  # the probe ran on every CPU and its counts are the run's
+    assert m["cpus"] == sorted(os.sched_getaffinity(0))
+    assert 0 <= m["late_steps_in_stall"] <= m["late_steps"]
+    assert 0 <= m["overruns_in_stall"] <= m["overruns"] <= r["overruns"]
     assert (tmp_path / "out" / "trajectory.csv").exists() and (tmp_path / "out" / "truth.csv").exists()
 
 

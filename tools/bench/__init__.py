@@ -65,6 +65,11 @@ def add_parser(sub: Any) -> None:
         help="add unrelated IDs up to LOAD x 1 Mbit/s in all (0.98: a full bus, ~7,800 frames/s)",
     )
     p.add_argument("--quiet", action="store_true", help="do not print C^ once a second")
+    p.add_argument(
+        "--no-stall-probe",
+        action="store_true",
+        help="do not run the machine-stall probe (a real-time process per CPU; tools/bench/stalls.py)",
+    )
     p.set_defaults(func=_hil)
 
     p = actions.add_parser(

@@ -10,7 +10,10 @@ Measured, with the daemon's monotonic clock:
   send; `BusConfig.frame_timestamps`) to the end of the step that sent the Ĉ frame (TQC_1);
 - jitter: how late each step woke up against its absolute 10 ms grid;
 - overruns: periods the loop missed; dropped mapped frames: ECU frames the simulator sent on
-  mapped identifiers minus the frames that reached the codec.
+  mapped identifiers minus the frames that reached the codec;
+- the machine's own stalls (`tools.bench.stalls`, a real-time probe process per CPU) and how many
+  of the late steps (woken more than `LATE_STEP_S` after their deadline) and overruns fell into
+  one, against how many would by chance.
 """
 
 from __future__ import annotations
@@ -41,9 +44,12 @@ from vcan_sim.profiles import CProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation, default_duration_s
 from vcan_sim.stream import BusConfig
 
+from . import stalls
 from .machine import CpuSteal, machine_info, save_result, share_text
 
 FLOOD_FULL_BUS = 0.98  # `flood:LOAD` as a fraction of 1 Mbit/s; 0.98 is about 7,800 frames/s in all
+#: A step that wakes this much after its deadline is late (the jitter target), s.
+LATE_STEP_S = 0.001
 
 
 class CountingBus:
@@ -65,15 +71,20 @@ class CountingBus:
 
 
 class Probe:
-    """Collects latency and the trajectory from the daemon's step hook; prints Ĉ once a second."""
+    """The daemon's step hook: latency, late steps and overruns (monotonic s); prints Ĉ once a second."""
 
     def __init__(self, daemon_ref: list[Daemon], c_true: float, verbose: bool) -> None:
         self.daemon_ref = daemon_ref
         self.c_true = c_true
         self.verbose = verbose
         self.latency_s = array("d")
+        #: (deadline, wake-up) of each step that woke more than LATE_STEP_S late
+        self.late_steps: list[tuple[float, float]] = []
+        #: (previous deadline, wake-up, periods missed) of each step that came after missed periods
+        self.overruns: list[tuple[float, float, int]] = []
         self._last_seen = -1.0
         self._next_print = 0.0
+        self._prev_t_s = -1.0
         self.t_start = -1.0
 
     def __call__(self, comp: Compensator, t_s: float) -> None:
@@ -81,6 +92,14 @@ class Probe:
         now = time.monotonic()
         if self.t_start < 0:
             self.t_start = t_s
+        timing = daemon.timing
+        woke = t_s + timing.samples[(timing.index - 1) % len(timing.samples)]
+        if woke - t_s > LATE_STEP_S:
+            self.late_steps.append((t_s, woke))
+        period = daemon.config.loop.period_s
+        if self._prev_t_s >= 0 and t_s - self._prev_t_s > 1.5 * period:
+            self.overruns.append((self._prev_t_s, woke, round((t_s - self._prev_t_s) / period) - 1))
+        self._prev_t_s = t_s
         if daemon.last_rx_s > self._last_seen:
             self.latency_s.append(now - daemon.last_rx_s)
             self._last_seen = daemon.last_rx_s
@@ -112,7 +131,9 @@ def run_hil(
     flood: float,
     out_dir: Path | None,
     verbose: bool,
+    stall_probe: bool = True,
 ) -> dict[str, Any]:
+    """Run the bench; the result's keys are those of the module docstring and the issue's."""
     from firmware_py.wiring import with_estimator_overrides
 
     duration = duration_s if duration_s is not None else default_duration_s(scenario)
@@ -128,6 +149,9 @@ def run_hil(
         out_dir.mkdir(parents=True, exist_ok=True)
     sim_stats: dict[str, Any] = {}
     sent: Counter[int] = Counter()
+    probe_machine = stalls.StallProbe() if stall_probe else None
+    if probe_machine is not None:
+        probe_machine.start()
     daemon_thread = threading.Thread(target=daemon.run, name="daemon", daemon=True)
     daemon_thread.start()
     time.sleep(0.3)  # the daemon is up and listening before the first ECU frame
@@ -196,6 +220,14 @@ def run_hil(
     time.sleep(0.1)  # let the daemon drain what is still queued
     daemon.stop_event.set()
     daemon_thread.join(timeout=5.0)
+    machine_stalls = None
+    if probe_machine is not None:
+        reports = probe_machine.stop()
+        if reports:  # over the daemon's whole run, so that its overruns are all in
+            first_step = probe.t_start if probe.t_start >= 0 else start
+            machine_stalls = stalls.summary(
+                reports, first_step, time.monotonic(), probe.late_steps, probe.overruns
+            )
     comp = daemon.comp
     codec = comp.codec
     mapped_sent = sum(
@@ -240,6 +272,7 @@ def run_hil(
         "targets": {"jitter_ms_p99_max": 1.0, "overruns": 0, "dropped_mapped_frames": 0},
         "machine": machine_info(),
         "cpu_steal_share": steal.share(),
+        "machine_stalls": machine_stalls,
     }
     if out_dir is not None:
         _write_trajectory(out_dir / "trajectory.csv", comp, probe.t_start)
@@ -282,8 +315,25 @@ def report(r: dict[str, Any]) -> str:
             f"| overruns | {r['overruns']} in {r['steps']} steps | 0 |",
             f"| dropped mapped frames | {r['dropped_mapped_frames']} of {r['mapped_frames_sent']:,} | 0 |",
             f"| CPU stolen by the hypervisor during the run | {share_text(r.get('cpu_steal_share'))} | |",
+            *_stall_rows(r.get("machine_stalls")),
         ]
     )
+
+
+def _stall_rows(m: dict[str, Any] | None) -> list[str]:
+    """The table rows of the machine-stall probe (none if it did not run)."""
+    if not m:
+        return []
+    kind = "real-time" if m["realtime"] else "normal-priority"
+    return [
+        f"| machine stalls ≥ {m['threshold_ms']:g} ms seen by a {kind} probe per CPU "
+        f"| {m['count']} ({m['with_steal']} with stolen time), longest {m['max_ms']:.1f} ms, "
+        f"{m['time_share']:.1%} of the time | |",
+        f"| late steps (> {1000 * LATE_STEP_S:g} ms) during a machine stall | {m['late_steps_in_stall']} of "
+        f"{m['late_steps']} (by chance {m['late_steps_in_stall_by_chance']:.1f}) | |",
+        f"| overruns during a machine stall | {m['overruns_in_stall']} of {m['overruns']} "
+        f"(by chance {m['overruns_in_stall_by_chance']:.1f}) | |",
+    ]
 
 
 def main(config: Config, args: Any) -> int:
@@ -299,6 +349,7 @@ def main(config: Config, args: Any) -> int:
         args.flood,
         args.out,
         verbose=not args.quiet,
+        stall_probe=not args.no_stall_probe,
     )
     print(report(result))
     save_result(args.json, result)

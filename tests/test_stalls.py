@@ -1,0 +1,118 @@
+"""The machine-stall probe of `bench hil`: the interval arithmetic, the probe process, the bench's
+bookkeeping of late steps and overruns."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from types import SimpleNamespace
+
+import pytest
+
+from tools.bench import stalls
+from tools.bench.hil import LATE_STEP_S, Probe
+from tools.bench.stalls import Stall, StallProbe
+
+
+def _stalls(*spans: tuple[float, float]) -> list[Stall]:
+    return [Stall(cpu, a, b, None) for cpu, (a, b) in enumerate(spans)]
+
+
+def test_merged_joins_overlapping_stalls_of_different_cpus() -> None:
+    s = _stalls((5.0, 6.0), (1.0, 2.0), (1.5, 3.0), (3.0, 3.5), (1.2, 1.4))
+    assert stalls.merged(s) == [(1.0, 3.5), (5.0, 6.0)]
+
+
+def test_count_overlapping_needs_shared_time() -> None:
+    s = _stalls((1.0, 2.0), (5.0, 6.0))
+    intervals = [
+        (0.0, 0.9),  # before: no
+        (0.5, 1.1),  # into the first: yes
+        (1.2, 1.3),  # inside: yes
+        (1.9, 4.0),  # out of the first: yes
+        (2.0, 5.0),  # between, touching both ends only: no
+        (4.0, 7.0),  # around the second: yes
+        (6.5, 7.0),  # after: no
+    ]
+    assert stalls.count_overlapping(intervals, s) == 4
+    assert stalls.count_overlapping(intervals, s, weights=[1, 2, 3, 4, 5, 6, 7]) == 2 + 3 + 4 + 6
+    assert stalls.count_overlapping(intervals, []) == 0
+
+
+def test_covered_share_counts_the_union_within_the_window() -> None:
+    s = _stalls((1.0, 2.0), (1.5, 2.5), (9.0, 12.0))
+    assert stalls.covered_share(s, 0.0, 10.0) == pytest.approx((1.5 + 1.0) / 10.0)
+    assert stalls.covered_share([], 0.0, 10.0) == 0.0
+
+
+def test_expected_by_chance_is_the_probability_of_meeting_a_stall() -> None:
+    # two spans covering 0.2 s of 10 s; an interval of 0.1 s meets them with probability
+    # (0.2 + 2 x 0.1) / 10 = 0.04
+    s = _stalls((1.0, 1.1), (5.0, 5.1))
+    assert stalls.expected_by_chance([(0.0, 0.1)] * 5, s, 0.0, 10.0) == pytest.approx(5 * 0.04)
+    assert stalls.expected_by_chance([(0.0, 0.1)], s, 0.0, 10.0, weights=[3]) == pytest.approx(0.12)
+    # checked by placing the interval at every position of a fine grid over 9.9 s of start times
+    grid = [(k * 0.001, k * 0.001 + 0.1) for k in range(9900)]
+    chance = stalls.expected_by_chance([(0.0, 0.1)], s, 0.0, 9.9)
+    assert stalls.count_overlapping(grid, s) / len(grid) == pytest.approx(chance, rel=0.01)
+
+
+def test_summary_windows_and_counts() -> None:
+    reports = [
+        stalls.ProbeReport(0, True, 100, 0.0, 10.0, [Stall(0, 1.0, 1.02, 2), Stall(0, 20.0, 20.1, 0)], 0),
+        stalls.ProbeReport(1, True, 100, 0.0, 10.0, [Stall(1, 3.0, 3.003, 0)], 0),
+    ]
+    late = [(1.01, 1.015), (4.0, 4.002), (11.0, 11.01)]  # the last is outside the window
+    overruns = [(0.99, 1.03, 2), (6.0, 6.02, 1)]
+    m = stalls.summary(reports, 0.0, 10.0, late, overruns)
+    assert m["count"] == 2 and m["with_steal"] == 1 and m["over_10ms"] == 1
+    assert m["max_ms"] == pytest.approx(20.0)
+    assert m["time_share"] == pytest.approx(0.023 / 10.0)
+    assert (m["late_steps"], m["late_steps_in_stall"]) == (2, 1)
+    assert (m["overruns"], m["overruns_in_stall"]) == (3, 2)
+    assert m["realtime"] is True and m["cpus"] == [0, 1]
+
+
+def test_the_probe_process_records_a_stall_it_is_put_through() -> None:
+    """The probe is stopped (SIGSTOP) for 80 ms: it reports a stall covering that time."""
+    cpu = min(os.sched_getaffinity(0))
+    probe = StallProbe([cpu])
+    probe.start()
+    try:
+        time.sleep(1.0)  # the interpreter is up and probing
+        (pid,) = probe.pids
+        t_stop = time.monotonic()
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(0.08)
+        t_cont = time.monotonic()
+        os.kill(pid, signal.SIGCONT)
+        time.sleep(0.2)
+    finally:
+        (report,) = probe.stop()
+    assert report.cpu == cpu and report.wakeups > 500
+    assert report.start_s < t_stop and report.end_s > t_cont
+    covering = [s for s in report.stalls if s.start_s <= t_stop + 0.002 and s.end_s >= t_cont]
+    assert len(covering) == 1
+    assert 0.08 <= covering[0].end_s - covering[0].start_s < 0.5
+
+
+def test_the_step_hook_books_late_steps_and_missed_periods() -> None:
+    period = 0.01
+    timing = SimpleNamespace(samples=[0.0] * 8, index=0)
+    daemon = SimpleNamespace(timing=timing, config=SimpleNamespace(loop=SimpleNamespace(period_s=period)))
+    daemon.last_rx_s = -1.0
+    hook = Probe([daemon], c_true=0.77, verbose=False)
+    comp = SimpleNamespace(estimator=None)
+
+    def step(t_s: float, late_s: float) -> None:
+        timing.samples[timing.index] = late_s
+        timing.index = (timing.index + 1) % len(timing.samples)
+        hook(comp, t_s)
+
+    step(100.00, 0.0002)
+    step(100.01, 0.0015)  # late
+    step(100.04, 0.0001)  # 100.02 and 100.03 missed
+    step(100.05, LATE_STEP_S / 2)
+    assert hook.late_steps == [(100.01, pytest.approx(100.0115))]
+    assert hook.overruns == [(100.01, pytest.approx(100.0401), 2)]
