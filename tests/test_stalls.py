@@ -60,18 +60,21 @@ def test_expected_by_chance_is_the_probability_of_meeting_a_stall() -> None:
 
 def test_summary_windows_and_counts() -> None:
     reports = [
-        stalls.ProbeReport(0, True, 100, 0.0, 10.0, [Stall(0, 1.0, 1.02, 2), Stall(0, 20.0, 20.1, 0)], 0),
-        stalls.ProbeReport(1, True, 100, 0.0, 10.0, [Stall(1, 3.0, 3.003, 0)], 0),
+        stalls.ProbeReport(
+            0, True, 100, 0.0, 10.0, [Stall(0, 1.0, 1.02, 2), Stall(0, 20.0, 20.1, 0)], 0, 0.1
+        ),
+        stalls.ProbeReport(1, True, 100, 0.0, 10.0, [Stall(1, 3.0, 3.003, 0)], 0, 0.3),
     ]
     late = [(1.01, 1.015), (4.0, 4.002), (11.0, 11.01)]  # the last is outside the window
     overruns = [(0.99, 1.03, 2), (6.0, 6.02, 1)]
     m = stalls.summary(reports, 0.0, 10.0, late, overruns)
-    assert m["count"] == 2 and m["with_steal"] == 1 and m["over_10ms"] == 1
+    assert m["count"] == 2 and m["with_steal"] == 1 and m["over_10ms"] == m["over_10ms_with_steal"] == 1
     assert m["max_ms"] == pytest.approx(20.0)
     assert m["time_share"] == pytest.approx(0.023 / 10.0)
     assert (m["late_steps"], m["late_steps_in_stall"]) == (2, 1)
     assert (m["overruns"], m["overruns_in_stall"]) == (3, 2)
     assert m["realtime"] is True and m["cpus"] == [0, 1]
+    assert m["probe_cpu_share"] == pytest.approx(0.02)
 
 
 def test_the_probe_process_records_a_stall_it_is_put_through() -> None:
@@ -91,6 +94,7 @@ def test_the_probe_process_records_a_stall_it_is_put_through() -> None:
     finally:
         (report,) = probe.stop()
     assert report.cpu == cpu and report.wakeups > 500
+    assert 0 < report.cpu_s < report.end_s - report.start_s
     assert report.start_s < t_stop and report.end_s > t_cont
     covering = [s for s in report.stalls if s.start_s <= t_stop + 0.002 and s.end_s >= t_cont]
     assert len(covering) == 1

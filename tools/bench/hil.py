@@ -328,7 +328,8 @@ def _stall_rows(m: dict[str, Any] | None) -> list[str]:
     return [
         f"| machine stalls ≥ {m['threshold_ms']:g} ms seen by a {kind} probe per CPU "
         f"| {m['count']} ({m['with_steal']} with stolen time), longest {m['max_ms']:.1f} ms, "
-        f"{m['time_share']:.1%} of the time | |",
+        f"{m['over_10ms']} over 10 ms ({m['over_10ms_with_steal']} with stolen time), "
+        f"{m['time_share']:.1%} of the time (the probe used {m['probe_cpu_share']:.1%} of a CPU) | |",
         f"| late steps (> {1000 * LATE_STEP_S:g} ms) during a machine stall | {m['late_steps_in_stall']} of "
         f"{m['late_steps']} (by chance {m['late_steps_in_stall_by_chance']:.1f}) | |",
         f"| overruns during a machine stall | {m['overruns_in_stall']} of {m['overruns']} "

@@ -63,6 +63,8 @@ class ProbeReport:
     end_s: float
     stalls: list[Stall]
     stalls_dropped: int
+    #: CPU time the probe itself used, its start-up included, s
+    cpu_s: float
 
 
 def _steal_reader(cpu: int) -> Any:
@@ -115,7 +117,7 @@ def probe(cpu: int, stop: Any, clock: Any = time.monotonic) -> ProbeReport:
         elif wakeups % STEAL_READ_EVERY == 0:
             steal_before = steal()
         prev = now
-    return ProbeReport(cpu, realtime, wakeups, start, prev, stalls, dropped)
+    return ProbeReport(cpu, realtime, wakeups, start, prev, stalls, dropped, time.process_time())
 
 
 class StallProbe:
@@ -170,6 +172,7 @@ def parse_report(doc: dict[str, Any]) -> ProbeReport:
         end_s=float(doc["end_s"]),
         stalls=[Stall(cpu, float(a), float(b), None if t is None else int(t)) for a, b, t in doc["stalls"]],
         stalls_dropped=int(doc["stalls_dropped"]),
+        cpu_s=float(doc["cpu_s"]),
     )
 
 
@@ -262,10 +265,14 @@ def summary(
         "cpus": [r.cpu for r in reports],
         "sleep_ms": 1000 * PROBE_SLEEP_S,
         "threshold_ms": 1000 * STALL_THRESHOLD_S,
+        # what the probe costs: its CPU time over its run, mean of the CPUs
+        "probe_cpu_share": sum(r.cpu_s / max(r.end_s - r.start_s, 1e-9) for r in reports)
+        / max(len(reports), 1),
         "count": len(stalls),
         "dropped": sum(r.stalls_dropped for r in reports),
         "max_ms": 1000 * durations[-1] if durations else 0.0,
         "over_10ms": sum(d > 0.010 for d in durations),
+        "over_10ms_with_steal": sum(s.end_s - s.start_s > 0.010 and bool(s.steal_ticks) for s in stalls),
         "with_steal": sum(bool(s.steal_ticks) for s in stalls),
         "time_share": covered_share(stalls, t0_s, t1_s),
         "late_steps": len(late_steps),
@@ -298,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
         "end_s": r.end_s,
         "stalls": [[s.start_s, s.end_s, s.steal_ticks] for s in r.stalls],
         "stalls_dropped": r.stalls_dropped,
+        "cpu_s": r.cpu_s,
     }
     json.dump(doc, sys.stdout)
     return 0
