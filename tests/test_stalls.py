@@ -66,13 +66,13 @@ def test_summary_windows_and_counts() -> None:
         stalls.ProbeReport(1, True, 100, 0.0, 10.0, [Stall(1, 3.0, 3.003, 0)], 0, 0.3),
     ]
     late = [(1.01, 1.015), (4.0, 4.002), (11.0, 11.01)]  # the last is outside the window
-    overruns = [(0.99, 1.03, 2), (6.0, 6.02, 1)]
+    overruns = [(0.99, 1.03, 2), (2.99, 3.01, 4), (6.0, 6.02, 1)]
     m = stalls.summary(reports, 0.0, 10.0, late, overruns)
     assert m["count"] == 2 and m["with_steal"] == 1 and m["over_10ms"] == m["over_10ms_with_steal"] == 1
     assert m["max_ms"] == pytest.approx(20.0)
     assert m["time_share"] == pytest.approx(0.023 / 10.0)
     assert (m["late_steps"], m["late_steps_in_stall"]) == (2, 1)
-    assert (m["overruns"], m["overruns_in_stall"]) == (3, 2)
+    assert (m["overruns"], m["overruns_in_stall"], m["overruns_in_stall_over_10ms"]) == (7, 6, 2)
     assert m["realtime"] is True and m["cpus"] == [0, 1]
     assert m["probe_cpu_share"] == pytest.approx(0.02)
 

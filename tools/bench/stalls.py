@@ -281,6 +281,9 @@ def summary(
         "overruns": sum(missed),
         "overruns_in_stall": count_overlapping(overrun_spans, stalls, missed),
         "overruns_in_stall_by_chance": expected_by_chance(overrun_spans, stalls, t0_s, t1_s, missed),
+        "overruns_in_stall_over_10ms": count_overlapping(
+            overrun_spans, [s for s in stalls if s.end_s - s.start_s > 0.010], missed
+        ),
     }
 
 
