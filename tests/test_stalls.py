@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import time
 from types import SimpleNamespace
 
@@ -120,3 +122,37 @@ def test_the_step_hook_books_late_steps_and_missed_periods() -> None:
     step(100.05, LATE_STEP_S / 2)
     assert hook.late_steps == [(100.01, pytest.approx(100.0115))]
     assert hook.overruns == [(100.01, pytest.approx(100.0401), 2)]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has ended
+    except FileNotFoundError:
+        return False
+
+
+def test_a_probe_ends_when_the_bench_that_started_it_is_killed() -> None:
+    cpu = min(os.sched_getaffinity(0))
+    bench = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\n"
+            "from tools.bench.stalls import StallProbe\n"
+            f"p = StallProbe([{cpu}]); p.start(); print(p.pids[0], flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        pid = int(bench.stdout.readline())
+        time.sleep(0.5)
+        assert _alive(pid)
+    finally:
+        bench.kill()
+        bench.wait()
+    deadline = time.monotonic() + 3.0
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(pid)

@@ -14,7 +14,8 @@ Times are CLOCK_MONOTONIC (`time.monotonic`), shared by all processes, so the be
 probe's stalls against its own late steps (`count_overlapping`).
 
 Run alone: ``python -m tools.bench.stalls --cpu N`` probes until SIGTERM or SIGINT, then prints
-one JSON object (`ProbeReport` fields) on standard output.
+one JSON object (`ProbeReport` fields) on standard output; it exits by itself, status 1, within
+0.1 s of its parent's end (a killed bench leaves no real-time process behind).
 """
 
 from __future__ import annotations
@@ -40,6 +41,8 @@ STALL_THRESHOLD_S = 0.002
 STEAL_READ_EVERY = 10
 #: At most this many stalls are kept per CPU; more are counted in `stalls_dropped`.
 MAX_STALLS = 100_000
+#: The probe process checks every this many wake-ups (0.1 s) that its parent still runs.
+PARENT_CHECK_EVERY = 100
 
 
 class Stall(NamedTuple):
@@ -299,7 +302,19 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop_handler)
     signal.signal(signal.SIGINT, stop_handler)
-    r = probe(args.cpu, lambda: stopped)
+    parent = os.getppid()
+    calls = 0
+
+    def stop() -> bool:
+        # a real-time process must not outlive a bench that was killed: every PARENT_CHECK_EVERY
+        # wake-ups it looks whether it has been handed to another parent
+        nonlocal calls
+        calls += 1
+        return stopped or (calls % PARENT_CHECK_EVERY == 0 and os.getppid() != parent)
+
+    r = probe(args.cpu, stop)
+    if not stopped:
+        return 1  # orphaned: nobody reads the report
     doc = {
         "cpu": r.cpu,
         "realtime": r.realtime,
