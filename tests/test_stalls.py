@@ -75,6 +75,8 @@ def test_summary_windows_and_counts() -> None:
     assert m["time_share"] == pytest.approx(0.023 / 10.0)
     assert (m["late_steps"], m["late_steps_in_stall"]) == (2, 1)
     assert (m["overruns"], m["overruns_in_stall"], m["overruns_in_stall_over_10ms"]) == (7, 6, 2)
+    # one stall over 10 ms (20 ms) in 10 s: a span of L s meets it with p = (0.02 + L) / 10, times its weight
+    assert m["overruns_in_stall_over_10ms_by_chance"] == pytest.approx(2 * 0.006 + 4 * 0.004 + 1 * 0.004)
     assert m["realtime"] is True and m["cpus"] == [0, 1]
     assert m["probe_cpu_share"] == pytest.approx(0.02)
 

@@ -333,8 +333,8 @@ def _stall_rows(m: dict[str, Any] | None) -> list[str]:
         f"| late steps (> {1000 * LATE_STEP_S:g} ms) during a machine stall | {m['late_steps_in_stall']} of "
         f"{m['late_steps']} (by chance {m['late_steps_in_stall_by_chance']:.1f}) | |",
         f"| overruns during a machine stall | {m['overruns_in_stall']} of {m['overruns']} "
-        f"(by chance {m['overruns_in_stall_by_chance']:.1f}; {m['overruns_in_stall_over_10ms']} during "
-        "one over 10 ms) | |",
+        f"(by chance {m['overruns_in_stall_by_chance']:.1f}); {m['overruns_in_stall_over_10ms']} during "
+        f"one over 10 ms (by chance {m['overruns_in_stall_over_10ms_by_chance']:.2f}) | |",
     ]
 
 

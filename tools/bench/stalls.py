@@ -260,6 +260,7 @@ def summary(
     missed = [n for _, _, n in overruns]
     stalls = [s for r in reports for s in r.stalls if s.end_s > t0_s and s.start_s < t1_s]
     durations = sorted(s.end_s - s.start_s for s in stalls)
+    long_stalls = [s for s in stalls if s.end_s - s.start_s > 0.010]
     realtime = bool(reports) and all(r.realtime for r in reports)
     return {
         "realtime": realtime,
@@ -284,8 +285,9 @@ def summary(
         "overruns": sum(missed),
         "overruns_in_stall": count_overlapping(overrun_spans, stalls, missed),
         "overruns_in_stall_by_chance": expected_by_chance(overrun_spans, stalls, t0_s, t1_s, missed),
-        "overruns_in_stall_over_10ms": count_overlapping(
-            overrun_spans, [s for s in stalls if s.end_s - s.start_s > 0.010], missed
+        "overruns_in_stall_over_10ms": count_overlapping(overrun_spans, long_stalls, missed),
+        "overruns_in_stall_over_10ms_by_chance": expected_by_chance(
+            overrun_spans, long_stalls, t0_s, t1_s, missed
         ),
     }
 
