@@ -166,7 +166,7 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
         cyc_ideal = errs("ideal", cycles=True)
         held = ageing_figure("ideal", "max_drift_while_held_after_settle")
         ageing_ideal = ageing_figure("ideal", "max_error_after_settle")
-        figures = {
+        figures: dict[str, Any] = {
             "ideal_paper_max": max(ideal) if ideal else None,
             "production_paper_median": statistics.median(prod) if prod else None,
             "production_paper_max": max(prod) if prod else None,

@@ -58,7 +58,7 @@ class SimRun:
     case: Case
     frames: list[tuple[float, int, bytes]]
     snapshots: list[tuple[Any, ...]]
-    c_true: array = field(default_factory=lambda: array("d"))
+    c_true: array[float] = field(default_factory=lambda: array("d"))
     wall_s: float = 0.0
 
 
@@ -93,9 +93,9 @@ def simulate(case: Case) -> SimRun:
 class Trajectory:
     """Ĉ against simulation time, and what the estimator did."""
 
-    t_s: array
-    c_hat: array
-    c_true: array
+    t_s: array[float]
+    c_hat: array[float]
+    c_true: array[float]
     adapt_periods: int
     adapting_steps: int
     state_final: int
@@ -103,7 +103,7 @@ class Trajectory:
 
 def _c_at(run: SimRun, t_s: float) -> float:
     i = min(max(round(t_s / TICK_S), 0), len(run.c_true) - 1)
-    return run.c_true[i]
+    return float(run.c_true[i])
 
 
 def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:

@@ -52,7 +52,7 @@ class Recording:
 
     inputs: list[tuple[Any, ...]] = field(default_factory=list)  # Measurement slot values
     steps: list[tuple[float, tuple[bool, ...]]] = field(default_factory=list)  # period (s), flags
-    aligned_t_s: array = field(default_factory=lambda: array("d"))  # simulation time aligned to, s
+    aligned_t_s: array[float] = field(default_factory=lambda: array("d"))  # simulation time aligned to, s
     c_hat: float = math.nan  # the replay's final Ĉ
 
 
@@ -93,7 +93,7 @@ def record(config: Config, run: SimRun, law: str) -> Recording:
     return rec
 
 
-def _plant_column(run: SimRun, name: str, t_s: array) -> list[float]:
+def _plant_column(run: SimRun, name: str, t_s: array[float]) -> list[float]:
     """The plant's `name` at simulation times `t_s`, linear between its 10 ms snapshots."""
     j = _NAMES.index(name)
     snaps = run.snapshots

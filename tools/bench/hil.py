@@ -64,7 +64,8 @@ class CountingBus:
         self.sent[msg.arbitration_id] += 1
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        return self.bus.recv(timeout)
+        msg: can.Message | None = self.bus.recv(timeout)
+        return msg
 
     def shutdown(self) -> None:
         self.bus.shutdown()

@@ -29,7 +29,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -70,7 +70,7 @@ class ProbeReport:
     cpu_s: float
 
 
-def _steal_reader(cpu: int) -> Any:
+def _steal_reader(cpu: int) -> Callable[[], int | None]:
     """A function returning the steal ticks of `cpu` from /proc/stat, or None where unknown."""
     try:
         f = open("/proc/stat", "rb", buffering=0)  # noqa: SIM115 (held open for the probe's life)
@@ -89,7 +89,7 @@ def _steal_reader(cpu: int) -> Any:
     return read
 
 
-def probe(cpu: int, stop: Any, clock: Any = time.monotonic) -> ProbeReport:
+def probe(cpu: int, stop: Callable[[], bool], clock: Callable[[], float] = time.monotonic) -> ProbeReport:
     """Probe `cpu` until `stop()` is true; the calling process is pinned and made real-time."""
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setaffinity(0, {cpu})

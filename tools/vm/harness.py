@@ -343,8 +343,8 @@ def create_host_vcan(channel: str = "vcan0") -> tuple[bool, str]:
 
 def can_raw_filters(sock: socket.socket, max_filters: int = 64) -> list[tuple[int, int]]:
     """The kernel's CAN_RAW_FILTER list of a CAN_RAW socket as (can_id, can_mask) pairs."""
-    sol_can_raw = socket.SOL_CAN_BASE + socket.CAN_RAW  # type: ignore[attr-defined]
-    raw = sock.getsockopt(sol_can_raw, socket.CAN_RAW_FILTER, 8 * max_filters)  # type: ignore[attr-defined]
+    sol_can_raw = socket.SOL_CAN_BASE + socket.CAN_RAW
+    raw = sock.getsockopt(sol_can_raw, socket.CAN_RAW_FILTER, 8 * max_filters)
     return [struct.unpack_from("=II", raw, i) for i in range(0, len(raw), 8)]
 
 

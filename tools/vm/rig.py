@@ -350,9 +350,9 @@ class Outputs:
     """The daemon's TQC_1/TQC_2 frames decoded with cantools (numbers, no choice names)."""
 
     def __init__(self, frames: Iterable[Frame]) -> None:
-        import cantools
+        from vcan_sim.frames import load_database
 
-        db = cantools.database.load_file(str(DBC), strict=True)
+        db = load_database(DBC)
         self.cycle_s = {m.frame_id: m.cycle_time / 1000.0 for m in db.messages if m.cycle_time}
         self.tqc1: list[tuple[float, dict[str, Any]]] = []
         self.tqc2: list[tuple[float, dict[str, Any]]] = []
