@@ -11,7 +11,6 @@ line; what is left is mostly making each frame's Python objects (a float, an int
 
 from __future__ import annotations
 
-import math
 from typing import Protocol
 
 import numpy as np
@@ -23,6 +22,11 @@ _CAN_ERR_FLAG = 0x2000_0000  # SocketCAN's error-frame bit of a 29-bit ID
 _EXT_ID_MASK = 0x1FFF_FFFF
 _MAX_STD_ID = 0x7FF
 _HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
+#: What a timestamp may be written with (`float` also takes underscores, spaces, "inf" and "nan").
+_TS_CHARS = frozenset("0123456789.+-eE")
+#: The largest timestamp, s, a log may carry (the year 2286): a double's spacing is 2 µs there,
+#: and beyond about 1e14 s a replay's 10 ms grid stops advancing (`loop.replay_frames` hangs).
+MAX_TIMESTAMP_S = 1e10
 #: ``(t_s, key, data)``: receive time (s, the log's clock), `codec.key_of` of the ID, payload.
 Frame = tuple[float, int, bytes]
 #: What `parse_line` returns for a remote or error frame (counted as skipped, not yielded).
@@ -30,17 +34,21 @@ SKIP: Frame = (0.0, -1, b"")
 
 
 def parse_line(line: str) -> Frame | None:
-    """One stripped, non-empty candump -L line; None when malformed, `SKIP` for remote/error."""
+    """One stripped, non-empty candump -L line; None when malformed (a timestamp beyond
+    `MAX_TIMESTAMP_S` too), `SKIP` for remote/error."""
     if line[0] != "(":
         return None
     close = line.find(")")
     if close < 0:
         return None
+    stamp = line[1:close]
+    if not _TS_CHARS.issuperset(stamp):
+        return None
     try:
-        t_s = float(line[1:close])
+        t_s = float(stamp)
     except ValueError:
         return None
-    if not math.isfinite(t_s):
+    if not abs(t_s) <= MAX_TIMESTAMP_S:
         return None
     parts = line[close + 1 :].split()
     # python-can's writer appends a direction flag (R received, T transmitted).
@@ -56,7 +64,9 @@ def parse_line(line: str) -> Frame | None:
     if payload[:1] in ("R", "r"):
         return SKIP
     limit = 8
-    if payload[:1] == "#":  # CAN FD: ##<flags><data>
+    if payload[:1] == "#":  # CAN FD: ##<flags><data>, the flags one hex digit
+        if payload[1:2] not in _HEX_DIGITS:
+            return None
         payload = payload[2:]
         limit = 64
     if len(payload) % 2:
@@ -170,6 +180,7 @@ def parse_block(block: bytes, counts: LineCounts) -> list[Frame]:
         ok = _IS_TS[chars].all(axis=1) & (dots <= 1) & (dots < width)
         fast[rows[~ok]] = False
         t_s[rows[ok]] = _timestamps(chars[ok])
+    fast &= t_s <= MAX_TIMESTAMP_S  # a later one is malformed: `parse_line` counts it
     for width in (3, 8):
         rows = np.flatnonzero(fast & (id_len == width))
         nibbles = _HEX[_gather(a, space2[rows] + 1, width)].astype(np.int64)

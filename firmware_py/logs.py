@@ -8,23 +8,31 @@ generator between the parser and the loop costs a resumption per frame. Candump 
 that a malformed line is counted in `stats.malformed` and skipped rather than ending
 the read; a ``.gz`` that breaks off ends the read with `stats.error` set. Other formats (``.asc``,
 ``.blf``, ``.trc``, ``.csv``, ``.db``, ``.mf4`` and their ``.gz`` where python-can
-supports it) go through `can.LogReader`; an error inside such a file ends the read
-with `stats.error` set (those readers cannot resume), and the frames before it count.
-Remote and error frames are counted in `stats.skipped` and not yielded.
+supports it) go through python-can's readers (the text ones on a file opened here as ASCII,
+any other byte read as U+FFFD); an error inside such a file ends the read with `stats.error`
+set (those readers cannot resume), and the frames before it count.
+Remote and error frames are counted in `stats.skipped` and not yielded; a frame whose
+timestamp is not finite or beyond `candump.MAX_TIMESTAMP_S`, a line longer than `CHUNK_BYTES`
+and a line python-can's TRC reader cannot parse count in `stats.malformed`.
 """
 
 from __future__ import annotations
 
 import gzip
 import itertools
+import logging
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from .candump import parse_block
+from .candump import MAX_TIMESTAMP_S, parse_block
 from .codec import EXTENDED_FLAG
 from .errors import LogFormatError
+
+if TYPE_CHECKING:
+    from can.io.generic import MessageReader
 
 #: Suffixes python-can's LogReader understands (besides candump .log, read here).
 PYTHON_CAN_SUFFIXES = (".asc", ".blf", ".trc", ".csv", ".db", ".mf4")
@@ -72,7 +80,9 @@ def read_frame_blocks(path: str | Path, stats: LogStats) -> Iterator[list[Frame]
     """
     path = Path(path)
     if not path.is_file():
-        raise LogFormatError(f"{path}: no such log file")
+        if path.is_dir():
+            raise LogFormatError(f"{path}: a directory, not a log file")
+        raise LogFormatError(f"{path}: {'not a regular file' if path.exists() else 'no such log file'}")
     suffix, compressed = _suffixes(path)
     if suffix != ".log" and suffix not in PYTHON_CAN_SUFFIXES:
         raise LogFormatError(
@@ -82,16 +92,22 @@ def read_frame_blocks(path: str | Path, stats: LogStats) -> Iterator[list[Frame]
     stats.size_bytes = 0 if compressed else path.stat().st_size
     if suffix == ".log":
         return _read_candump_file(path, compressed, stats)
-    return _read_python_can(path, stats)
+    return _read_python_can(path, suffix, compressed, stats)
 
 
 def _read_candump_file(path: Path, compressed: bool, stats: LogStats) -> Iterator[list[Frame]]:
-    with gzip.open(path, "rb") if compressed else path.open("rb") as stream:
+    try:
+        stream = gzip.open(path, "rb") if compressed else path.open("rb")  # noqa: SIM115 (the with below)
+    except OSError as exc:
+        raise LogFormatError(f"{path}: cannot open as a log ({exc.strerror or exc})") from None
+    with stream:
         yield from _read_candump(stream.read1, stats, path)
 
 
 #: Bytes of a candump log parsed at a time (in whole lines).
 CHUNK_BYTES = 1 << 20
+#: What is kept of a line longer than a chunk (no candump line is): a malformed line's start.
+_OVERLONG = b"~"
 
 
 def _read_candump(read1: Callable[[int], bytes], stats: LogStats, path: Path) -> Iterator[list[Frame]]:
@@ -123,7 +139,9 @@ def _read_candump(read1: Callable[[int], bytes], stats: LogStats, path: Path) ->
         if at_end and broken is None:
             cut = len(chunk)  # the last line, even without its line end
         if cut == 0 and not at_end:  # no line ends in this chunk: read on
-            tail = chunk
+            # past a chunk the line is malformed whatever follows: keep a mark (and a CR that may
+            # start a CRLF), not its bytes
+            tail = chunk if len(chunk) <= CHUNK_BYTES else _OVERLONG + chunk[-1:]
             continue
         block, tail = chunk[:cut], chunk[cut:]
         frames = parse_block(block, stats)
@@ -140,27 +158,70 @@ def _read_candump(read1: Callable[[int], bytes], stats: LogStats, path: Path) ->
 PYTHON_CAN_BLOCK = 10_000
 
 
-def _read_python_can(path: Path, stats: LogStats) -> Iterator[list[Frame]]:
+class _CountSkippedLines(logging.Filter):
+    """Counts the lines python-can's TRC reader warns it could not parse (and drops) as malformed,
+    instead of letting the warning reach stderr."""
+
+    def __init__(self, stats: LogStats) -> None:
+        super().__init__()
+        self.stats = stats
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.levelno < logging.WARNING:
+            return True
+        self.stats.malformed += 1
+        return False
+
+
+def _open_python_can(path: Path, suffix: str, compressed: bool) -> MessageReader:
+    """python-can's reader of `path`. Text logs are opened here, as ASCII with any other byte read
+    as U+FFFD: python-can would decode them in the locale's encoding, and one byte invalid in it
+    ends the read, losing the frames decoded with it."""
     import can
 
+    text_readers = {".asc": can.ASCReader, ".trc": can.TRCReader, ".csv": can.CSVReader}
+    if suffix not in text_readers:
+        return can.LogReader(str(path))
+    if compressed:  # the reader closes it
+        stream = gzip.open(path, "rt", encoding="ascii", errors="replace")  # noqa: SIM115
+    else:
+        stream = path.open(encoding="ascii", errors="replace")
     try:
-        reader = can.LogReader(str(path))
+        reader: MessageReader = text_readers[suffix](stream)
+    except BaseException:
+        stream.close()
+        raise
+    return reader
+
+
+def _read_python_can(path: Path, suffix: str, compressed: bool, stats: LogStats) -> Iterator[list[Frame]]:
+    try:
+        reader = _open_python_can(path, suffix, compressed)
     except Exception as exc:  # python-can raises ValueError, OSError, struct.error, ... for bad files
         raise LogFormatError(f"{path}: cannot open as a log ({exc})") from None
     block: list[Frame] = []
+    trc_log = logging.getLogger("can.io.trc")
+    counter = _CountSkippedLines(stats)
+    trc_log.addFilter(counter)
     try:
         with reader:
             for msg in reader:
                 if msg.is_error_frame or msg.is_remote_frame:
                     stats.skipped += 1
                     continue
+                t_s = float(msg.timestamp)
+                if not abs(t_s) <= MAX_TIMESTAMP_S:  # NaN, infinite, or no clock's
+                    stats.malformed += 1
+                    continue
                 stats.frames += 1
                 key = msg.arbitration_id | EXTENDED_FLAG if msg.is_extended_id else msg.arbitration_id
-                block.append((float(msg.timestamp), key, bytes(msg.data)))
+                block.append((t_s, key, bytes(msg.data)))
                 if len(block) == PYTHON_CAN_BLOCK:
                     yield block
                     block = []
     except Exception as exc:  # a corrupt record ends a binary log; keep what came before
         stats.error = f"{path}: read stopped after {stats.frames} frames: {type(exc).__name__}: {exc}"
+    finally:
+        trc_log.removeFilter(counter)
     if block:
         yield block

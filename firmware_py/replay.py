@@ -5,12 +5,13 @@ from __future__ import annotations
 import itertools
 import time
 from array import array
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 from .config import Config
+from .errors import LogFormatError, TorquecompError
 from .logs import Frame, LogStats, read_frame_blocks
 from .loop import CompensatorLoop, replay_frames
 from .progress import Progress
@@ -105,12 +106,16 @@ def run_replay(
     """Replay `log` through a fresh compensator built from `config`.
 
     With `out_dir`, writes `trajectory.csv` and `output.log` (the output frames, candump -L)
-    there; `record` keeps the trajectory in memory without writing it.
+    there; `record` keeps the trajectory in memory without writing it. Raises `LogFormatError`
+    for a log that could not be read up to a single frame.
     """
     stream: IO[str] | None = None
     if out_dir is not None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        stream = (out_dir / "output.log").open("w", encoding="ascii")
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+            stream = (out_dir / "output.log").open("w", encoding="ascii")
+        except OSError as exc:
+            raise TorquecompError(f"{out_dir}: cannot write: {exc.strerror or exc}") from None
     try:
         sink = CandumpSink(config.bus.channel, stream)
         comp = build_compensator(config, sink, loop_class=RecordingLoop if (record or out_dir) else None)
@@ -119,14 +124,23 @@ def run_replay(
         stats = LogStats()
         start = time.perf_counter()
         blocks = _with_progress(read_frame_blocks(log, stats), stats)
-        jumps = replay_frames(comp.loop, itertools.chain.from_iterable(blocks))
+        try:
+            jumps = replay_frames(comp.loop, itertools.chain.from_iterable(blocks))
+        finally:
+            blocks.close()  # the progress bar's line ended, also when interrupted
         elapsed = time.perf_counter() - start
     finally:
         if stream is not None:
             stream.close()
+    if stats.error and not stats.frames:
+        raise LogFormatError(stats.error)
     result = ReplayResult(str(log), comp, stats, elapsed, jumps)
     if out_dir is not None and isinstance(comp.loop, RecordingLoop):
-        write_trajectory(out_dir / "trajectory.csv", comp.loop)
+        path = out_dir / "trajectory.csv"
+        try:
+            write_trajectory(path, comp.loop)
+        except OSError as exc:
+            raise TorquecompError(f"{path}: cannot write: {exc.strerror or exc}") from None
     return result
 
 
@@ -134,21 +148,24 @@ def run_replay(
 PROGRESS_AFTER_FRAMES = 50_000
 
 
-def _with_progress(blocks: Iterator[list[Frame]], stats: LogStats) -> Iterator[list[Frame]]:
+def _with_progress(blocks: Iterator[list[Frame]], stats: LogStats) -> Generator[list[Frame], None, None]:
     """The blocks of frames, with a progress bar on a terminal once the log has shown itself long
     enough to need one (more than `PROGRESS_AFTER_FRAMES`); updated once per block."""
     progress: Progress | None = None
     seen = 0
-    for block in blocks:
-        yield block
-        seen += len(block)
-        if progress is None and seen > PROGRESS_AFTER_FRAMES and stats.size_bytes:
-            progress = Progress(stats.size_bytes, "replay")
+    try:
+        for block in blocks:
+            yield block
+            seen += len(block)
+            if progress is None and seen > PROGRESS_AFTER_FRAMES and stats.size_bytes:
+                progress = Progress(stats.size_bytes, "replay")
+            if progress is not None:
+                progress.update(stats.read_bytes)
         if progress is not None:
-            progress.update(stats.read_bytes)
-    if progress is not None:
-        progress.update(stats.size_bytes)
-        progress.close()
+            progress.update(stats.size_bytes)
+    finally:
+        if progress is not None:
+            progress.close()
 
 
 def write_trajectory(path: Path, loop: RecordingLoop) -> None:

@@ -10,6 +10,7 @@ from typing import Any
 
 from ..codec import REJECTION_REASONS, FrameCodec
 from ..config import Config
+from ..errors import LogFormatError
 from ..logs import LogStats, read_frames
 from ..measurement import QUANTITY_UNITS
 from . import add_config_option, config_from
@@ -83,6 +84,7 @@ def decode_log(config: Config, log: str) -> tuple[FrameCodec, LogStats, dict[str
     """Run every frame of `log` through a fresh codec, checking timeouts at each frame's time.
 
     Returns the codec (with its counts), the log statistics and, per quantity, [min, max, last].
+    Raises `LogFormatError` for a log that could not be read up to a single frame.
     """
     codec = _codec(config)
     stats = LogStats()
@@ -100,6 +102,8 @@ def decode_log(config: Config, log: str) -> tuple[FrameCodec, LogStats, dict[str
                 _track(ranges[field.quantity], float(getattr(m, field.quantity)))
             if codec.rx[key].has_net_parts:
                 _track(ranges["engine_torque_nominal_nm"], m.engine_torque_nominal_nm)
+    if stats.error and not stats.frames:
+        raise LogFormatError(stats.error)
     return codec, stats, ranges
 
 
@@ -113,7 +117,11 @@ def _track(row: list[float], value: float) -> None:
 
 def _decode(args: argparse.Namespace) -> int:
     config = config_from(args)
-    codec, stats, ranges = decode_log(config, args.log)
+    try:
+        codec, stats, ranges = decode_log(config, args.log)
+    except KeyboardInterrupt:
+        print(f"torquecomp dbc: interrupted: {args.log} not decoded to its end", file=sys.stderr)
+        return 130
     report = {
         "log": args.log,
         "frames": stats.frames,

@@ -38,7 +38,12 @@ def add_parser(sub: Any) -> None:
 
 def _replay(args: argparse.Namespace) -> int:
     config = with_estimator_overrides(config_from(args), args.law, args.c0)
-    result = run_replay(config, args.log, args.out)
+    try:
+        result = run_replay(config, args.log, args.out)
+    except KeyboardInterrupt:
+        out = f"; {args.out} holds a partial output.log" if args.out else ""
+        print(f"torquecomp replay: interrupted: {args.log} not replayed to its end{out}", file=sys.stderr)
+        return 130
     summary = result.summary()
     if args.json:
         json.dump(summary, sys.stdout, allow_nan=False)
