@@ -25,6 +25,7 @@ from collections.abc import Iterable
 from typing import Protocol
 
 from .align import ALIGNED, SampleAligner
+from .candump import MAX_TIMESTAMP_S
 from .codec import FrameCodec
 from .estimator import Estimator
 from .measurement import Measurement
@@ -165,6 +166,9 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
     before the first frame at or after its time is decoded. A gap longer than
     `MAX_LOG_GAP_S` (or time running backwards by more) steps once past the timeouts
     and restarts the grid at the next frame, rather than stepping through hours.
+
+    Raises ValueError for a grid started at a time beyond `MAX_TIMESTAMP_S` (or not finite), where
+    adding a period would no longer advance it; the log readers count such frames as malformed.
     """
     period = loop.period_s
     step = loop.step
@@ -176,7 +180,7 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
     if first is None:
         return 0
     jumps = 0
-    t0_s = first[0]
+    t0_s = _grid_start(first[0])
     k = 1
     next_s = t0_s + period
     early_s = next_s - period - MAX_LOG_GAP_S
@@ -185,7 +189,7 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
             if t_s - next_s > MAX_LOG_GAP_S:
                 step(next_s)
                 step(t_s - period)  # every message is stale by now: timeouts registered
-                t0_s = t_s
+                t0_s = _grid_start(t_s)
                 k = 1
                 next_s = t0_s + period
                 jumps += 1
@@ -196,7 +200,7 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
                     next_s = t0_s + k * period
             early_s = next_s - period - MAX_LOG_GAP_S
         elif t_s < early_s:
-            t0_s = t_s
+            t0_s = _grid_start(t_s)
             k = 1
             next_s = t0_s + period
             early_s = next_s - period - MAX_LOG_GAP_S
@@ -204,3 +208,10 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
         decoder_of(key, unknown)(data, t_s)
     step(next_s)
     return jumps
+
+
+def _grid_start(t_s: float) -> float:
+    """`t_s` as the start of a replay grid, checked: a grid must advance by each period."""
+    if not abs(t_s) <= MAX_TIMESTAMP_S:
+        raise ValueError(f"a frame at {t_s!r} s: a replay grid starts at most {MAX_TIMESTAMP_S:g} s from 0")
+    return t_s

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import subprocess
 import sys
 
@@ -242,3 +243,25 @@ def test_diagnostic_frame_carries_current_counts(shipped_config, build_frame) ->
     assert [round(t, 2) for t, _ in diag] == [0.01, 0.11, 0.21]
     assert [n for _, n in diag] == [0, 1, 3]
     assert sum(1 for i, _, _ in sink.frames if i == 0x300) == 25
+
+
+@pytest.mark.parametrize("t_s", [1e30, math.inf, math.nan])
+def test_replay_refuses_a_grid_that_cannot_advance(t_s: float) -> None:
+    """Past about 1e14 s adding 10 ms no longer changes a double: the grid would stop (it hung).
+    Run in a child process, so that a regression fails on its time limit instead of hanging."""
+    code = (
+        "import sys\n"
+        "from firmware_py.config import default_config_path, load_config\n"
+        "from firmware_py.loop import NullSink, replay_frames\n"
+        "from firmware_py.wiring import build_compensator\n"
+        "comp = build_compensator(load_config(default_config_path()), NullSink())\n"
+        f"frames = [(float({str(t_s)!r}), 0x7FF, bytes(8))] * 3\n"
+        "try:\n"
+        "    replay_frames(comp.loop, frames)\n"
+        "except ValueError as exc:\n"
+        "    print(exc)\n"
+        "    sys.exit(3)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 3, result.stderr
+    assert "replay grid" in result.stdout
