@@ -51,7 +51,7 @@ def _write_can(path, n: int = 20) -> None:
         "1.5 ",
     ],
 )
-def test_a_timestamp_no_clock_gives_is_a_malformed_line(tmp_path, stamp: str) -> None:
+def test_a_timestamp_no_clock_writes_is_a_malformed_line(tmp_path, stamp: str) -> None:
     """Beyond `MAX_TIMESTAMP_S` a 10 ms step is lost in the double's spacing (from ~1e14 s the
     replay's grid stops advancing: a hang); `float` also takes underscores and spaces."""
     line = f"({stamp}) vcan0 100#00"
