@@ -373,6 +373,8 @@ def load_dbc(path: Path) -> Any:
     """Load a DBC with cantools in strict mode; any failure becomes a `ConfigError`."""
     import cantools
 
+    if path.exists() and not path.is_file():  # a FIFO would block the load, a device never end it
+        raise ConfigError(str(path), "", "not a regular file", "a DBC file")
     try:
         return cantools.database.load_file(str(path), database_format="dbc", strict=True)
     except FileNotFoundError:

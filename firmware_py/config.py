@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import stat
 import tomllib
 import types
 import typing
@@ -106,8 +108,12 @@ class MessageRule:
     cycle_time_s: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.timeout_multiple < 0 or self.cycle_time_s < 0:
-            raise ValueError("timeout_multiple: must not be negative")
+        if not (self.timeout_multiple == 0.0 or 1.0 <= self.timeout_multiple < math.inf):
+            raise ValueError(
+                "timeout_multiple: must be 0 (the contract's) or finite and at least 1 (cycle times)"
+            )
+        if not 0.0 <= self.cycle_time_s < math.inf:
+            raise ValueError("cycle_time_s: must be 0 (from the DBC) or positive and finite (s)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -130,8 +136,8 @@ class ContractConfig:
     messages: Mapping[str, MessageRule] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.timeout_multiple < 1.0:
-            raise ValueError("timeout_multiple: must be at least 1 (cycle times)")
+        if not 1.0 <= self.timeout_multiple < math.inf:
+            raise ValueError("timeout_multiple: must be finite and at least 1 (cycle times)")
         if not 1.0 <= self.late_multiple <= self.timeout_multiple:
             raise ValueError("late_multiple: must lie in [1, timeout_multiple] (cycle times)")
         if self.counter_fail_limit < 1:
@@ -165,8 +171,8 @@ class PersistenceConfig:
     enabled: bool = True
 
     def __post_init__(self) -> None:
-        if self.interval_s <= 0:
-            raise ValueError("interval_s: must be positive (s)")
+        if not 0.0 < self.interval_s < math.inf:
+            raise ValueError("interval_s: must be positive and finite (s)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -218,10 +224,13 @@ def _coerce(file: str, key: str, value: object, hint: object) -> object:
             raise ConfigError(file, key, _describe(value), "a string")
         return value
     if hint is Path:
-        if not isinstance(value, str) or not value:
-            raise ConfigError(file, key, _describe(value), "a path (string)")
+        if not isinstance(value, str) or not value or "\0" in value:
+            raise ConfigError(file, key, _describe(value), "a path (string without NUL characters)")
         path = Path(value)
-        return path if path.is_absolute() else (Path(file).resolve().parent / path)
+        path = path if path.is_absolute() else (Path(file).resolve().parent / path)
+        if not path.name:
+            raise ConfigError(file, key, _describe(value), "a path that names a file")
+        return path
     origin = typing.get_origin(hint)
     if origin is tuple:
         (item, _ellipsis) = typing.get_args(hint)
@@ -354,12 +363,36 @@ def load_config(path: str | Path) -> Config:
     """Read and validate the configuration file at `path`."""
     file = str(path)
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        # O_NONBLOCK: a FIFO does not block the open; a FIFO or device is refused before any read
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+        try:
+            mode = os.fstat(fd).st_mode
+            if not stat.S_ISREG(mode):
+                raise ConfigError(file, "", f"{_file_kind(mode)}, not a regular file", "a readable TOML file")
+            chunks = []
+            while chunk := os.read(fd, 1 << 16):
+                chunks.append(chunk)
+        finally:
+            os.close(fd)
+        text = b"".join(chunks).decode("utf-8")
     except FileNotFoundError:
         raise ConfigError(file, "", "no such file", "a readable TOML file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(file, "", f"an unreadable file ({exc})", "a readable UTF-8 TOML file") from None
     return parse_config(text, file)
+
+
+def _file_kind(mode: int) -> str:
+    """What a non-regular file is, for an error message."""
+    if stat.S_ISDIR(mode):
+        return "a directory"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "a device"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "a special file"
 
 
 def default_config_path() -> Path:

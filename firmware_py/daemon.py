@@ -35,10 +35,10 @@ from typing import Any, ClassVar
 
 from .codec import EXTENDED_FLAG
 from .config import Config, load_config, replace_bus
-from .errors import TorquecompError
+from .errors import ConfigError, TorquecompError
 from .loop import CompensatorLoop, NullSink, Schedule
 from .notify import Notifier
-from .persistence import load_state, save_state
+from .persistence import load_state, lock_state, save_state
 from .states import EstState
 from .wiring import Compensator, build_compensator
 
@@ -46,6 +46,8 @@ log = logging.getLogger("torquecomp")
 
 #: GIL switch interval while the daemon runs, s (CPython's default is 0.005).
 SWITCH_INTERVAL_S = 0.0005
+#: A refused state file is kept beside the new one under its name with this suffix.
+REJECTED_SUFFIX = ".rejected"
 #: Interfaces whose frame timestamps are wall-clock receive (or send) times (`time.time()`).
 WALL_CLOCK_STAMPS = frozenset({"socketcan", "virtual"})
 #: A frame's own stamp is used if it lies this far behind the dequeue time at most, s.
@@ -313,22 +315,24 @@ class StateSaver:
             if stop and job is None:
                 return
 
-    def _write(self, law: str, values: list[float]) -> None:
+    def _write(self, law: str, values: list[float]) -> bool:
         try:
             save_state(self.path, law, values)
             self.saves += 1
         except OSError as exc:
             self.failures += 1
             log.error("saving state to %s failed: %s", self.path, exc)
+            return False
+        return True
 
-    def close(self, law: str, values: list[float]) -> None:
-        """Save a last snapshot synchronously and stop the thread."""
+    def close(self, law: str, values: list[float]) -> bool:
+        """Save a last snapshot synchronously and stop the thread; False (logged) if that save failed."""
         with self._cond:
             self._stop = True
             self._pending = None
             self._cond.notify()
         self._thread.join(timeout=5.0)
-        self._write(law, values)
+        return self._write(law, values)
 
 
 @dataclasses.dataclass(slots=True)
@@ -368,6 +372,7 @@ class Daemon:
         self.notifier = notifier or Notifier()
         self.stop_event = threading.Event()
         self.reload_requested = threading.Event()
+        self._persist_arg = persist
         self.persist = config.persistence.enabled if persist is None else persist
         self.on_step = on_step
         self._external_bus = bus
@@ -376,6 +381,8 @@ class Daemon:
         self.comp.loop.sink = self.link
         self.timing = Timing([0.0] * 65536)
         self.saver: StateSaver | None = None
+        #: Descriptor of the state file's lock (`lock_state`), -1 when none is held.
+        self.lock_fd = -1
         #: The loop thread's SCHED_FIFO priority in force, 0 for normal scheduling
         #: (`LoopConfig.realtime_priority` is only what was asked for).
         self.realtime_priority = 0
@@ -392,26 +399,80 @@ class Daemon:
         if not self.persist:
             log.info("persistence disabled; starting from C^ = %.4f", est.c_hat)
             return
-        state, why = load_state(self.config.persistence.path, est.law.name, cfg.c_min, cfg.c_max)
+        path = self.config.persistence.path
+        state, why = load_state(path, est.law.name, cfg.c_min, cfg.c_max)
         if state is None:
             log.warning("%s; starting from the configured C^0 = %.4f", why, cfg.c0)
+            self._keep_rejected(path)
             return
         try:
             est.import_state(state.values)
         except ValueError as exc:
             est.reset(cfg.c0)
-            log.warning(
-                "%s: saved state refused (%s); starting from C^0 = %.4f",
-                self.config.persistence.path,
-                exc,
-                cfg.c0,
-            )
+            log.warning("%s: saved state refused (%s); starting from C^0 = %.4f", path, exc, cfg.c0)
+            self._keep_rejected(path)
             return
-        log.info("restored C^ = %.4f from %s", est.c_hat, self.config.persistence.path)
+        log.info("restored C^ = %.4f from %s", est.c_hat, path)
+
+    @staticmethod
+    def _keep_rejected(path: Path) -> None:
+        """Move a state file that was refused to `NAME.rejected` (replacing an older one), so that the
+        first save does not destroy what may be a learned Ĉ of another law or version."""
+        if not os.path.lexists(path):
+            return
+        aside = path.with_name(path.name + REJECTED_SUFFIX)
+        try:
+            os.replace(path, aside)
+        except OSError as exc:
+            log.warning("cannot keep the refused %s as %s (%s): the next save replaces it", path, aside, exc)
+            return
+        log.warning("the refused state is kept as %s", aside)
 
     def _snapshot(self) -> tuple[str, list[float]]:
         est = self.comp.estimator
         return est.law.name, list(est.export_state())
+
+    def _lock(self, config: Config) -> int:
+        """Lock `config`'s state file (-1, logged, if no lock can be taken there).
+
+        ConfigError if another process holds it: two daemons would overwrite each other's state.
+        """
+        path = config.persistence.path
+        try:
+            return lock_state(path)
+        except BlockingIOError:
+            raise ConfigError(
+                str(config.source),
+                "persistence.path",
+                f"{path}, in use by another running torquecomp",
+                "a state file no other daemon uses",
+            ) from None
+        except OSError as exc:
+            log.warning("cannot lock %s (%s): a second daemon on it would go unnoticed", path, exc.strerror)
+            return -1
+
+    def _unlock(self) -> None:
+        if self.lock_fd >= 0:
+            os.close(self.lock_fd)
+            self.lock_fd = -1
+
+    def _move_state(self, config: Config) -> None:
+        """Follow a reloaded [persistence]: the old file gets a last save, the new one is locked and
+        saved from now on. ConfigError (nothing changed) if another daemon holds the new one."""
+        persist = config.persistence.enabled if self._persist_arg is None else self._persist_arg
+        path = config.persistence.path
+        if persist == self.persist and (not persist or path == self.config.persistence.path):
+            return
+        lock_fd = self._lock(config) if persist else -1
+        if self.saver is not None:
+            self.saver.close(*self._snapshot())
+            self.saver = None
+        self._unlock()
+        self.lock_fd = lock_fd
+        self.persist = persist
+        if persist:
+            self.saver = StateSaver(path)
+        log.info("state now %s", f"saved to {path}" if persist else "not persisted")
 
     # -- reload ----------------------------------------------------------------------------------------
 
@@ -424,6 +485,7 @@ class Daemon:
         try:
             config = replace_bus(load_config(self.config_path), **self.bus_overrides)
             comp = self._build(config)
+            self._move_state(config)
         except TorquecompError as exc:
             log.error("reload refused, keeping the running configuration: %s", exc)
             self.notifier.ready(self.status_line())
@@ -508,6 +570,8 @@ class Daemon:
         # The loop shares the interpreter with the reader (and, on a bench, the simulator): with
         # CPython's default 5 ms GIL switch interval a step could wait half a period for the lock.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
+        if self.persist:
+            self.lock_fd = self._lock(self.config)  # before the restore: a second daemon stops here
         self.restore()
         if self.persist:
             self.saver = StateSaver(self.config.persistence.path)
@@ -582,11 +646,9 @@ class Daemon:
         finally:
             self.stop_event.set()
             self.notifier.stopping()
-            if self.saver is not None:
-                self.saver.close(*self._snapshot())
-                log.info(
-                    "state saved to %s (C^ = %.4f)", self.config.persistence.path, self.comp.estimator.c_hat
-                )
+            if self.saver is not None and self.saver.close(*self._snapshot()):
+                log.info("state saved to %s (C^ = %.4f)", self.saver.path, self.comp.estimator.c_hat)
+            self._unlock()
             reader.join(timeout=1.0)
             self.link.close()
             log.info("stopped: %s", self.status_line())

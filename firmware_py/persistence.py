@@ -12,15 +12,21 @@ File format, version 1, little-endian:
 
 `save_state` writes a temporary file in the same directory, fsyncs it, renames it
 over the old file (atomic on POSIX) and fsyncs the directory: a reader sees either
-the old complete file or the new complete file, never a mix. `load_state` returns
-None with a reason for a missing, truncated, corrupt, foreign or implausible file;
+the old complete file or the new complete file, never a mix (a symlink in the file's
+place is replaced, never written through). `load_state` returns
+None with a reason for a missing, truncated, corrupt, foreign or implausible file,
+or one that is not a regular file (a FIFO or device is not read);
 the caller then starts from the configured initial value and logs the reason.
+`lock_state` takes an exclusive lock beside the file: one daemon per state file.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import math
 import os
+import stat
 import struct
 import zlib
 from collections.abc import Sequence
@@ -33,6 +39,10 @@ _HEADER = struct.Struct("<4sHB")
 _COUNT = struct.Struct("<H")
 _CRC = struct.Struct("<I")
 MAX_VALUES = 256
+#: The largest file `encode_state` writes (255-byte name, MAX_VALUES values), bytes.
+MAX_FILE_SIZE = _HEADER.size + 255 + _COUNT.size + 8 * MAX_VALUES + _CRC.size
+#: Name of the temporary file a save writes beside the state file `{}`, before the process ID.
+_TMP_PREFIX = ".{}.tmp"
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,16 +92,21 @@ def save_state(path: Path, law: str, values: Sequence[float]) -> None:
     """Write the state atomically (temporary file, fsync, rename, fsync of the directory)."""
     blob = encode_state(law, values)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    tmp = path.with_name(f"{_TMP_PREFIX.format(path.name)}{os.getpid()}")
     try:
-        view = memoryview(blob)
-        while view:
-            view = view[os.write(fd, view) :]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+        try:
+            view = memoryview(blob)
+            while view:
+                view = view[os.write(fd, view) :]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
     dir_fd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
@@ -105,11 +120,19 @@ def load_state(path: Path, law: str, c_min: float, c_max: float) -> tuple[SavedS
     Ĉ (the first value) must lie in [c_min, c_max]; a state saved by another law is refused.
     """
     try:
-        blob = path.read_bytes()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)  # a FIFO must not block the start
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                return None, f"{path}: not a regular file"
+            blob = os.read(fd, MAX_FILE_SIZE + 1)
+        finally:
+            os.close(fd)
     except FileNotFoundError:
         return None, f"{path}: no saved state"
     except OSError as exc:
         return None, f"{path}: unreadable ({exc.strerror})"
+    if len(blob) > MAX_FILE_SIZE:
+        return None, f"{path}: unusable saved state: longer than {MAX_FILE_SIZE} bytes"
     try:
         state = decode_state(blob)
     except ValueError as exc:
@@ -119,3 +142,25 @@ def load_state(path: Path, law: str, c_min: float, c_max: float) -> tuple[SavedS
     if not c_min <= state.values[0] <= c_max:
         return None, f"{path}: saved C^ {state.values[0]!r} outside [{c_min}, {c_max}]"
     return state, ""
+
+
+def lock_state(path: Path) -> int:
+    """Lock the state file at `path` for this process's life; the lock's descriptor (close it to unlock).
+
+    The lock is an `flock` on `.NAME.lock` beside the file (the file itself is replaced by every
+    save). BlockingIOError if another process holds it; any other OSError if it cannot be taken.
+    Temporary files that a killed save left behind are removed once the lock is held.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path.with_name(f".{path.name}.lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise
+    prefix = _TMP_PREFIX.format(path.name)
+    for stale in path.parent.iterdir():
+        if stale.name.startswith(prefix):
+            with contextlib.suppress(OSError):
+                stale.unlink()
+    return fd

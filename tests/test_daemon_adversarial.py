@@ -1,0 +1,319 @@
+"""An adversarial operator: bad values, special files in place of the configuration or the state,
+a second daemon on the same state file, a reload that moves the state. Each case fails without its fix."""
+
+from __future__ import annotations
+
+import fcntl
+import logging
+import os
+import resource
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from firmware_py import daemon as daemon_module
+from firmware_py import persistence
+from firmware_py.config import load_config
+from firmware_py.daemon import Daemon
+from firmware_py.errors import ConfigError
+from firmware_py.loop import NullSink
+from firmware_py.persistence import encode_state, load_state, save_state
+from firmware_py.wiring import build_compensator
+from tests.conftest import ROOT
+from tests.test_daemon import FlakyBus, daemon_config
+
+
+def _in_thread(target, timeout_s: float = 5.0) -> list[object]:
+    """Run `target` on a scratch thread; its result (or exception) in a list, empty if it hung."""
+    out: list[object] = []
+
+    def run() -> None:
+        try:
+            out.append(target())
+        except Exception as exc:  # handed to the test, which checks it
+            out.append(exc)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(timeout_s)
+    return out
+
+
+# -- configuration ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key"),
+    [
+        # inf: the periodic save never comes, a kill loses everything learned since the start
+        ("interval_s = 10.0", "interval_s = inf", "persistence.interval_s"),
+        # inf went into the generated timeout check as the name `inf`: NameError at the first step
+        ("timeout_multiple = 10.0", "timeout_multiple = inf", "contract.timeout_multiple"),
+        (
+            "# [contract.messages.ENG_2]",
+            "[contract.messages.ENG_2]\ntimeout_multiple = inf",
+            "contract.messages.ENG_2.timeout_multiple",
+        ),
+        # below one cycle the message is timed out between any two frames
+        (
+            "# [contract.messages.ENG_2]",
+            "[contract.messages.ENG_2]\ntimeout_multiple = 0.5",
+            "contract.messages.ENG_2.timeout_multiple",
+        ),
+        (
+            "# [contract.messages.ENG_2]",
+            "[contract.messages.ENG_2]\ncycle_time_s = inf",
+            "contract.messages.ENG_2.cycle_time_s",
+        ),
+        # a NUL was a ValueError traceback at the first read of the state
+        ('path = "/var/lib/torquecomp/state.bin"', 'path = "/var/lib/st\\u0000ate.bin"', "persistence.path"),
+        # "/" names no file: a traceback in the saver
+        ('path = "/var/lib/torquecomp/state.bin"', 'path = "/"', "persistence.path"),
+    ],
+    ids=[
+        "interval-inf",
+        "timeout-inf",
+        "message-timeout-inf",
+        "message-timeout-half",
+        "cycle-inf",
+        "nul",
+        "root",
+    ],
+)
+def test_meaningless_values_are_refused(tmp_path, old: str, new: str, key: str) -> None:
+    path = daemon_config(tmp_path, "unused")
+    text = path.read_text(encoding="utf-8")
+    old = old if old in text else old.replace("/var/lib/torquecomp/state.bin", str(tmp_path / "state.bin"))
+    assert old in text, old
+    path.write_text(text.replace(old, new, 1), encoding="utf-8")
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    assert info.value.key == key
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_configuration_that_is_not_a_regular_file_is_refused_at_once(tmp_path, kind: str) -> None:
+    path = tmp_path / "cfg.toml"
+    if kind == "fifo":
+        os.mkfifo(path)  # opening it for reading used to block until a writer came: a hung reload
+    else:
+        path.symlink_to("/dev/null")
+    out = _in_thread(lambda: load_config(path))
+    assert out, "load_config hung"
+    assert isinstance(out[0], ConfigError) and "not a regular file" in out[0].found, out
+
+
+def test_reload_with_a_non_finite_timeout_keeps_the_daemon_running(tmp_path, caplog) -> None:
+    path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-inf")
+    good = path.read_text(encoding="utf-8")
+    daemon = Daemon(load_config(path), config_path=path, bus=FlakyBus())
+    caplog.set_level("INFO", logger="torquecomp")
+    thread = threading.Thread(target=daemon.run, kwargs={"duration_s": 1.0}, daemon=True)
+    thread.start()
+    time.sleep(0.2)
+    path.write_text(
+        good.replace("# [contract.messages.ENG_2]", "[contract.messages.ENG_2]\ncycle_time_s = inf"),
+        encoding="utf-8",
+    )
+    daemon.reload_requested.set()
+    time.sleep(0.3)
+    assert thread.is_alive(), caplog.text
+    thread.join(timeout=5.0)
+    assert "reload refused" in caplog.text and "cycle_time_s" in caplog.text
+
+
+# -- the state file -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_state_that_is_not_a_regular_file_is_refused_at_once(tmp_path, kind: str) -> None:
+    path = tmp_path / "state.bin"
+    if kind == "fifo":
+        os.mkfifo(path)  # used to block the start for good (SIGTERM did not end it)
+    else:
+        path.symlink_to("/dev/null")
+    out = _in_thread(lambda: load_state(path, "paper", 0.5, 1.5))
+    assert out, "load_state hung"
+    assert out[0] == (None, f"{path}: not a regular file")
+
+
+def _limit_memory() -> None:
+    resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
+
+
+def test_state_linked_to_an_endless_device_is_not_read_to_the_end(tmp_path) -> None:
+    """A symlink to /dev/zero was read until the OOM killer came (24 GB)."""
+    path = tmp_path / "state.bin"
+    path.symlink_to("/dev/zero")
+    code = (
+        "import sys; from pathlib import Path; from firmware_py.persistence import load_state; "
+        f"print(load_state(Path({str(path)!r}), 'paper', 0.5, 1.5)[1])"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=30,
+        preexec_fn=_limit_memory,
+    )
+    assert result.returncode == 0, result.stderr[-500:]
+    assert "not a regular file" in result.stdout
+
+
+def test_oversized_state_is_refused_without_reading_it_all(tmp_path) -> None:
+    path = tmp_path / "state.bin"
+    path.write_bytes(encode_state("paper", [0.9, 1.0]) + b"\0" * 10_000_000)
+    state, why = load_state(path, "paper", 0.5, 1.5)
+    assert state is None and "longer than" in why
+
+
+def test_a_failed_save_leaves_no_temporary_file(tmp_path) -> None:
+    path = tmp_path / "state.bin"
+    path.mkdir()  # a directory in the state file's place: the rename fails
+    with pytest.raises(OSError):
+        save_state(path, "paper", [0.9, 1.0])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["state.bin"]
+
+
+def test_a_symlink_at_the_temporary_name_is_not_written_through(tmp_path) -> None:
+    victim = tmp_path / "victim"
+    victim.write_text("precious", encoding="utf-8")
+    path = tmp_path / "state.bin"
+    (tmp_path / f".state.bin.tmp{os.getpid()}").symlink_to(victim)
+    with pytest.raises(OSError):
+        save_state(path, "paper", [0.9, 1.0])
+    assert victim.read_text(encoding="utf-8") == "precious"
+    save_state(path, "paper", [0.9, 1.0])  # the link is gone: the next save works
+    assert load_state(path, "paper", 0.5, 1.5)[0] is not None
+
+
+def test_lock_removes_temporary_files_of_killed_saves(tmp_path) -> None:
+    path = tmp_path / "state.bin"
+    save_state(path, "paper", [0.9, 1.0])
+    (tmp_path / ".state.bin.tmp12345").write_bytes(b"")  # kill -9 during a save
+    fd = persistence.lock_state(path)
+    try:
+        assert sorted(p.name for p in tmp_path.iterdir()) == [".state.bin.lock", "state.bin"]
+    finally:
+        os.close(fd)
+
+
+def test_final_save_that_fails_is_not_logged_as_saved(tmp_path, caplog, monkeypatch) -> None:
+    config = load_config(daemon_config(tmp_path, "unused"))
+
+    def full(path: object, law: str, values: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(daemon_module, "save_state", full)
+    caplog.set_level("INFO", logger="torquecomp")
+    daemon = Daemon(config, bus=FlakyBus())
+    daemon.run(duration_s=0.1)
+    assert "saving state to" in caplog.text and "failed" in caplog.text
+    assert "state saved to" not in caplog.text
+
+
+# -- two daemons, and a reload that moves the state ------------------------------------------------------
+
+
+def test_second_daemon_on_the_same_state_file_is_one_line_exit_2(tmp_path) -> None:
+    path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-two")
+    state = tmp_path / "state.bin"
+    save_state(state, "filtered_rls", [0.8, 0.0, 1.0, 0.0, 1.0, 1.0, 3.0])
+    fd = os.open(tmp_path / ".state.bin.lock", os.O_RDWR | os.O_CREAT)  # as the first daemon holds it
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        result = subprocess.run(
+            [sys.executable, "-m", "firmware_py.cli", "run", "--config", str(path), "--duration", "0.3"],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=60,
+        )
+    finally:
+        os.close(fd)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "persistence.path" in lines[0] and "in use" in lines[0], result.stderr
+    assert load_state(state, "filtered_rls", 0.5, 1.5)[0] is not None  # untouched
+
+
+def test_lock_is_held_while_running_and_released_at_stop(tmp_path) -> None:
+    config = load_config(daemon_config(tmp_path, "unused"))
+    daemon = Daemon(config, bus=FlakyBus())
+    seen: list[bool] = []
+
+    def probe(_comp: object, _t_s: float) -> None:
+        if not seen:
+            other = os.open(tmp_path / ".state.bin.lock", os.O_RDWR)
+            try:
+                fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                seen.append(False)
+            except BlockingIOError:
+                seen.append(True)
+            finally:
+                os.close(other)
+
+    daemon.on_step = probe
+    daemon.run(duration_s=0.1)
+    assert seen == [True]
+    os.close(persistence.lock_state(config.persistence.path))  # free again
+
+
+def test_reload_with_a_new_state_path_saves_there(tmp_path, caplog) -> None:
+    path = daemon_config(tmp_path, "unused", "")
+    text = path.read_text(encoding="utf-8")
+    save_state(tmp_path / "state.bin", "filtered_rls", [0.8, 0.0, 1.0, 0.0, 1.0, 1.0, 3.0])
+    daemon = Daemon(load_config(path), config_path=path, bus=FlakyBus())
+    caplog.set_level(logging.INFO, logger="torquecomp")
+    new = tmp_path / "moved" / "new.bin"
+    path.write_text(text.replace(str(tmp_path / "state.bin"), str(new)), encoding="utf-8")
+    daemon.reload_requested.set()
+    daemon.run(duration_s=0.3)
+    assert "configuration reloaded" in caplog.text
+    state, why = load_state(new, "filtered_rls", 0.5, 1.5)
+    assert state is not None and state.values[0] == pytest.approx(0.8), why
+    assert f"state saved to {new}" in caplog.text
+
+
+def test_a_refused_state_is_kept_aside_not_overwritten(tmp_path, caplog) -> None:
+    """A state of another law (or version, or out of bounds) used to be replaced by the first save
+    from Ĉ₀: a learned Ĉ lost for good."""
+    path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-aside")
+    state = tmp_path / "state.bin"
+    save_state(state, "paper", [0.81, 12.0])  # the shipped law is filtered_rls
+    before = state.read_bytes()
+    caplog.set_level("INFO", logger="torquecomp")
+    daemon = Daemon(load_config(path), config_path=path, bus=FlakyBus())
+    daemon.run(duration_s=0.3)
+    aside = tmp_path / "state.bin.rejected"
+    assert aside.read_bytes() == before and "kept as" in caplog.text
+    restored, why = load_state(state, "filtered_rls", 0.5, 1.5)  # the new law's own state
+    assert restored is not None, why
+
+
+def test_a_missing_state_leaves_nothing_aside(tmp_path) -> None:
+    path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-none")
+    Daemon(load_config(path), config_path=path, bus=FlakyBus()).run(duration_s=0.2)
+    assert (tmp_path / "state.bin").exists() and not (tmp_path / "state.bin.rejected").exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_a_dbc_that_is_not_a_regular_file_is_refused_at_once(tmp_path, kind: str) -> None:
+    """cantools read a FIFO until a writer came, and /dev/zero for ever: a hung start or reload."""
+    dbc = tmp_path / "bus.dbc"
+    if kind == "fifo":
+        os.mkfifo(dbc)
+    else:  # /dev/null, not /dev/zero: a regression must not leave a thread reading for ever
+        dbc.symlink_to("/dev/null")
+    path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-dbc")
+    path.write_text(
+        path.read_text(encoding="utf-8").replace(str(ROOT / "dbc" / "torquecomp_p2.dbc"), str(dbc))
+    )
+    config = load_config(path)
+    out = _in_thread(lambda: build_compensator(config, NullSink()))
+    assert out, "loading the DBC hung"
+    assert isinstance(out[0], ConfigError) and out[0].found == "not a regular file", out
