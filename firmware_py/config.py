@@ -44,6 +44,12 @@ OUTPUT_QUANTITIES: dict[str, str] = {
 }
 
 
+#: The receive queue's largest bound, frames (two minutes of a full 1 Mbit/s bus): more is no bound.
+MAX_RX_QUEUE_FRAMES = 1 << 20
+#: The shortest save interval, s (one loop period: a shorter one would not save more often).
+MIN_SAVE_INTERVAL_S = 0.01
+
+
 @dataclass(frozen=True, slots=True)
 class BusConfig:
     """python-can bus settings (passed explicitly; no can.conf, no environment)."""
@@ -63,8 +69,8 @@ class BusConfig:
     def __post_init__(self) -> None:
         if self.bitrate <= 0:
             raise ValueError("bitrate: must be positive (bit/s)")
-        if self.rx_queue_frames < 16:
-            raise ValueError("rx_queue_frames: must be at least 16")
+        if not 16 <= self.rx_queue_frames <= MAX_RX_QUEUE_FRAMES:
+            raise ValueError(f"rx_queue_frames: must lie in [16, {MAX_RX_QUEUE_FRAMES}] (frames)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -171,8 +177,8 @@ class PersistenceConfig:
     enabled: bool = True
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.interval_s < math.inf:
-            raise ValueError("interval_s: must be positive and finite (s)")
+        if not MIN_SAVE_INTERVAL_S <= self.interval_s < math.inf:
+            raise ValueError(f"interval_s: must be finite and at least {MIN_SAVE_INTERVAL_S} (s)")
 
 
 @dataclass(frozen=True, slots=True)

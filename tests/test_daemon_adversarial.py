@@ -50,6 +50,10 @@ def _in_thread(target, timeout_s: float = 5.0) -> list[object]:
     [
         # inf: the periodic save never comes, a kill loses everything learned since the start
         ("interval_s = 10.0", "interval_s = inf", "persistence.interval_s"),
+        # 1e-300 s asked for a save (an fsync) at every step
+        ("interval_s = 10.0", "interval_s = 1e-300", "persistence.interval_s"),
+        # beyond a million frames the "bounded" queue is no bound
+        ("rx_queue_frames = 4096", "rx_queue_frames = 100000000000000000", "bus.rx_queue_frames"),
         # inf went into the generated timeout check as the name `inf`: NameError at the first step
         ("timeout_multiple = 10.0", "timeout_multiple = inf", "contract.timeout_multiple"),
         (
@@ -75,6 +79,8 @@ def _in_thread(target, timeout_s: float = 5.0) -> list[object]:
     ],
     ids=[
         "interval-inf",
+        "interval-tiny",
+        "queue-huge",
         "timeout-inf",
         "message-timeout-inf",
         "message-timeout-half",
