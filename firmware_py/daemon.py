@@ -35,10 +35,10 @@ from typing import Any, ClassVar
 
 from .codec import EXTENDED_FLAG
 from .config import Config, load_config, replace_bus
-from .errors import ConfigError, TorquecompError
+from .errors import TorquecompError
 from .loop import CompensatorLoop, NullSink, Schedule
 from .notify import Notifier
-from .persistence import load_state, lock_state, save_state
+from .persistence import load_state, remove_stale_temporaries, save_state
 from .states import EstState
 from .wiring import Compensator, build_compensator
 
@@ -381,8 +381,6 @@ class Daemon:
         self.comp.loop.sink = self.link
         self.timing = Timing([0.0] * 65536)
         self.saver: StateSaver | None = None
-        #: Descriptor of the state file's lock (`lock_state`), -1 when none is held.
-        self.lock_fd = -1
         #: The loop thread's SCHED_FIFO priority in force, 0 for normal scheduling
         #: (`LoopConfig.realtime_priority` is only what was asked for).
         self.realtime_priority = 0
@@ -432,45 +430,19 @@ class Daemon:
         est = self.comp.estimator
         return est.law.name, list(est.export_state())
 
-    def _lock(self, config: Config) -> int:
-        """Lock `config`'s state file (-1, logged, if no lock can be taken there).
-
-        ConfigError if another process holds it: two daemons would overwrite each other's state.
-        """
-        path = config.persistence.path
-        try:
-            return lock_state(path)
-        except BlockingIOError:
-            raise ConfigError(
-                str(config.source),
-                "persistence.path",
-                f"{path}, in use by another running torquecomp",
-                "a state file no other daemon uses",
-            ) from None
-        except OSError as exc:
-            log.warning("cannot lock %s (%s): a second daemon on it would go unnoticed", path, exc.strerror)
-            return -1
-
-    def _unlock(self) -> None:
-        if self.lock_fd >= 0:
-            os.close(self.lock_fd)
-            self.lock_fd = -1
-
     def _move_state(self, config: Config) -> None:
-        """Follow a reloaded [persistence]: the old file gets a last save, the new one is locked and
-        saved from now on. ConfigError (nothing changed) if another daemon holds the new one."""
+        """Follow a reloaded [persistence]: the old file gets a last save, the new one is saved to
+        from now on."""
         persist = config.persistence.enabled if self._persist_arg is None else self._persist_arg
         path = config.persistence.path
         if persist == self.persist and (not persist or path == self.config.persistence.path):
             return
-        lock_fd = self._lock(config) if persist else -1
         if self.saver is not None:
             self.saver.close(*self._snapshot())
             self.saver = None
-        self._unlock()
-        self.lock_fd = lock_fd
         self.persist = persist
         if persist:
+            remove_stale_temporaries(path)
             self.saver = StateSaver(path)
         log.info("state now %s", f"saved to {path}" if persist else "not persisted")
 
@@ -571,7 +543,7 @@ class Daemon:
         # CPython's default 5 ms GIL switch interval a step could wait half a period for the lock.
         sys.setswitchinterval(SWITCH_INTERVAL_S)
         if self.persist:
-            self.lock_fd = self._lock(self.config)  # before the restore: a second daemon stops here
+            remove_stale_temporaries(self.config.persistence.path)
         self.restore()
         if self.persist:
             self.saver = StateSaver(self.config.persistence.path)
@@ -648,7 +620,6 @@ class Daemon:
             self.notifier.stopping()
             if self.saver is not None and self.saver.close(*self._snapshot()):
                 log.info("state saved to %s (C^ = %.4f)", self.saver.path, self.comp.estimator.c_hat)
-            self._unlock()
             reader.join(timeout=1.0)
             self.link.close()
             log.info("stopped: %s", self.status_line())

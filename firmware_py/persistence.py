@@ -17,13 +17,12 @@ place is replaced, never written through). `load_state` returns
 None with a reason for a missing, truncated, corrupt, foreign or implausible file,
 or one that is not a regular file (a FIFO or device is not read);
 the caller then starts from the configured initial value and logs the reason.
-`lock_state` takes an exclusive lock beside the file: one daemon per state file.
+`remove_stale_temporaries` clears what killed saves left, at the daemon's start.
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import math
 import os
 import stat
@@ -144,23 +143,15 @@ def load_state(path: Path, law: str, c_min: float, c_max: float) -> tuple[SavedS
     return state, ""
 
 
-def lock_state(path: Path) -> int:
-    """Lock the state file at `path` for this process's life; the lock's descriptor (close it to unlock).
+def remove_stale_temporaries(path: Path) -> None:
+    """Remove the temporary files that killed saves of the state file at `path` left behind.
 
-    The lock is an `flock` on `.NAME.lock` beside the file (the file itself is replaced by every
-    save). BlockingIOError if another process holds it; any other OSError if it cannot be taken.
-    Temporary files that a killed save left behind are removed once the lock is held.
+    For the daemon's start, before its first save: one daemon per state file (the state file is
+    not locked; see docs/deployment.md).
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path.with_name(f".{path.name}.lock"), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        raise
     prefix = _TMP_PREFIX.format(path.name)
-    for stale in path.parent.iterdir():
-        if stale.name.startswith(prefix):
-            with contextlib.suppress(OSError):
-                stale.unlink()
-    return fd
+    with contextlib.suppress(OSError):
+        for stale in path.parent.iterdir():
+            if stale.name.startswith(prefix):
+                with contextlib.suppress(OSError):
+                    stale.unlink()

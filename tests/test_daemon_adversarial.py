@@ -1,9 +1,8 @@
 """An adversarial operator: bad values, special files in place of the configuration or the state,
-a second daemon on the same state file, a reload that moves the state. Each case fails without its fix."""
+a refused state kept aside, a reload that moves the state. Each case fails without its fix."""
 
 from __future__ import annotations
 
-import fcntl
 import logging
 import os
 import resource
@@ -197,15 +196,13 @@ def test_a_symlink_at_the_temporary_name_is_not_written_through(tmp_path) -> Non
     assert load_state(path, "paper", 0.5, 1.5)[0] is not None
 
 
-def test_lock_removes_temporary_files_of_killed_saves(tmp_path) -> None:
+def test_the_start_removes_temporary_files_of_killed_saves(tmp_path) -> None:
     path = tmp_path / "state.bin"
     save_state(path, "paper", [0.9, 1.0])
     (tmp_path / ".state.bin.tmp12345").write_bytes(b"")  # kill -9 during a save
-    fd = persistence.lock_state(path)
-    try:
-        assert sorted(p.name for p in tmp_path.iterdir()) == [".state.bin.lock", "state.bin"]
-    finally:
-        os.close(fd)
+    (tmp_path / ".other.bin.tmp1").write_bytes(b"")  # another file's: not this one's to remove
+    persistence.remove_stale_temporaries(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".other.bin.tmp1", "state.bin"]
 
 
 def test_final_save_that_fails_is_not_logged_as_saved(tmp_path, caplog, monkeypatch) -> None:
@@ -222,51 +219,7 @@ def test_final_save_that_fails_is_not_logged_as_saved(tmp_path, caplog, monkeypa
     assert "state saved to" not in caplog.text
 
 
-# -- two daemons, and a reload that moves the state ------------------------------------------------------
-
-
-def test_second_daemon_on_the_same_state_file_is_one_line_exit_2(tmp_path) -> None:
-    path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-two")
-    state = tmp_path / "state.bin"
-    save_state(state, "filtered_rls", [0.8, 0.0, 1.0, 0.0, 1.0, 1.0, 3.0])
-    fd = os.open(tmp_path / ".state.bin.lock", os.O_RDWR | os.O_CREAT)  # as the first daemon holds it
-    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    try:
-        result = subprocess.run(
-            [sys.executable, "-m", "firmware_py.cli", "run", "--config", str(path), "--duration", "0.3"],
-            capture_output=True,
-            text=True,
-            cwd=ROOT,
-            timeout=60,
-        )
-    finally:
-        os.close(fd)
-    assert result.returncode == 2, result.stderr
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "persistence.path" in lines[0] and "in use" in lines[0], result.stderr
-    assert load_state(state, "filtered_rls", 0.5, 1.5)[0] is not None  # untouched
-
-
-def test_lock_is_held_while_running_and_released_at_stop(tmp_path) -> None:
-    config = load_config(daemon_config(tmp_path, "unused"))
-    daemon = Daemon(config, bus=FlakyBus())
-    seen: list[bool] = []
-
-    def probe(_comp: object, _t_s: float) -> None:
-        if not seen:
-            other = os.open(tmp_path / ".state.bin.lock", os.O_RDWR)
-            try:
-                fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                seen.append(False)
-            except BlockingIOError:
-                seen.append(True)
-            finally:
-                os.close(other)
-
-    daemon.on_step = probe
-    daemon.run(duration_s=0.1)
-    assert seen == [True]
-    os.close(persistence.lock_state(config.persistence.path))  # free again
+# -- a reload that moves the state ------------------------------------------------------
 
 
 def test_reload_with_a_new_state_path_saves_there(tmp_path, caplog) -> None:
