@@ -103,3 +103,19 @@ def build_frame(shipped_config: Config) -> Callable[..., tuple[int, bytes]]:
 @pytest.fixture(scope="session")
 def build_other_frame(other_config: Config) -> Callable[..., tuple[int, bytes]]:
     return make_frame_builder(other_config)
+
+
+def spy_block_sizes(monkeypatch: pytest.MonkeyPatch, chunk_bytes: int) -> list[int]:
+    """Read candump logs in chunks of `chunk_bytes`; the list fills with each parsed block's size."""
+    from firmware_py import logs
+
+    monkeypatch.setattr(logs, "CHUNK_BYTES", chunk_bytes)
+    sizes: list[int] = []
+    real = logs.parse_block
+
+    def spy(block: bytes, counts: Any) -> list[tuple[float, int, bytes]]:
+        sizes.append(len(block))
+        return real(block, counts)
+
+    monkeypatch.setattr(logs, "parse_block", spy)
+    return sizes

@@ -12,6 +12,7 @@ import pytest
 from firmware_py import logs
 from firmware_py.candump import SKIP, parse_line
 from firmware_py.logs import LogStats, read_frames
+from tests.conftest import spy_block_sizes
 
 
 def reference(raw: bytes) -> tuple[list[tuple[float, int, bytes]], tuple[int, int, int, int]]:
@@ -216,14 +217,6 @@ def test_a_gzip_cut_mid_line_drops_that_line(tmp_path) -> None:
 
 
 def test_lone_cr_logs_are_parsed_in_bounded_blocks(tmp_path, monkeypatch) -> None:
-    monkeypatch.setattr(logs, "CHUNK_BYTES", 4096)
-    sizes: list[int] = []
-    real = logs.parse_block
-
-    def spy(block: bytes, counts: LogStats) -> list[tuple[float, int, bytes]]:
-        sizes.append(len(block))
-        return real(block, counts)
-
-    monkeypatch.setattr(logs, "parse_block", spy)
+    sizes = spy_block_sizes(monkeypatch, 4096)
     _assert_same(tmp_path, _log(random.Random(10), 5000, 0.02, "\r"))
     assert len(sizes) > 10 and max(sizes) < 2 * 4096

@@ -18,6 +18,7 @@ from firmware_py.config import Config
 from firmware_py.errors import LogFormatError
 from firmware_py.logs import LogStats, read_frames
 from firmware_py.replay import run_replay
+from tests.conftest import spy_block_sizes
 
 
 def _lines(n: int, t0: float = 1700000000.0) -> list[str]:
@@ -122,15 +123,7 @@ def test_a_line_longer_than_a_chunk_is_one_malformed_line_in_bounded_memory(
 ) -> None:
     """A file without line ends (binary garbage, or a gzip bomb of one) used to be gathered whole
     before parsing: 100 MB of it took 550 MB."""
-    monkeypatch.setattr(logs, "CHUNK_BYTES", 256)
-    sizes: list[int] = []
-    real = logs.parse_block
-
-    def spy(block: bytes, counts: LogStats) -> list[tuple[float, int, bytes]]:
-        sizes.append(len(block))
-        return real(block, counts)
-
-    monkeypatch.setattr(logs, "parse_block", spy)
+    sizes = spy_block_sizes(monkeypatch, 256)
     before, after = _lines(3), _lines(3, 1700000001.0)
     for name in ("x.log", "x.log.gz"):
         for long_line in ("(1.000000) vcan0 100#" + "00" * 5000, "A" * 10_001 + "\r"):
