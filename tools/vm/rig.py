@@ -424,6 +424,10 @@ def sample_with_daemon_filters(config_path: Path, duration_s: float) -> Sample:
     bus = open_bus(config, keys)
     try:
         kernel = harness.can_raw_filters(bus.socket)
+        # python-can binds the socket before it sets the filters: what a flood queued in between
+        # went through no filter, so it is read away before the sample starts
+        while bus.recv(timeout=0) is not None:
+            pass
         t_open = time.time()
         deadline = time.monotonic() + duration_s
         while (left := deadline - time.monotonic()) > 0:
