@@ -6,19 +6,9 @@ conversion straight to SI, so the hot path does integer arithmetic on the frame'
 own bytes: no cantools call, no per-frame dict or list. Another vehicle's DBC
 plugs in through the mapping alone, whatever its byte order, scaling or layout.
 
-Validity, per received frame, in this order (the first failure rejects the frame
-whole and changes no value):
-
-1. ``length``: the payload length differs from the DBC's.
-2. ``checksum``: the integrity profile's checksum does not match.
-3. ``counter``: the alive counter repeats the previous value (a stuck sender), or
-   the counter hysteresis has reached its limit. Hysteresis as opendbc does it:
-   +1 per counter that is not the expected successor (capped at the limit), -1 per
-   good one; a single skip (one lost frame) is counted in `counter_skips` but the
-   frame is used while the count stays below the limit.
-4. ``nan``: a floating-point signal is NaN.
-5. ``range``: a value lies outside its DBC [min, max], or outside the mapping's
-   own SI plausibility limits, or outside a lookup table.
+Validity, per received frame, is checked in the order of `REJECTION_REASONS` (length,
+checksum, counter, nan, range; defined with the frame-layout types in `firmware_py.layout`):
+the first failure rejects the frame whole and changes no value.
 
 Timeouts are per message: `check_timeouts(now_s)` marks a message stale when no
 frame was accepted for `timeout_multiple` cycle times, counts the event and
@@ -30,24 +20,28 @@ reason and message.
 from __future__ import annotations
 
 import math
-import struct
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .codegen import REJECTION_REASONS as REJECTION_REASONS  # re-exported: the reasons, in order
-from .codegen import Decoder, TimeoutCheck, compile_decoder, compile_encoder, compile_timeout_check
-from .config import OUTPUT_QUANTITIES, ContractConfig, MessageRule, SignalRef
+from .codegen import compile_decoder, compile_encoder, compile_timeout_check
+from .config import ContractConfig, MessageRule
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
-from .measurement import INTEGER_QUANTITIES, Measurement
+from .layout import EXTENDED_FLAG as EXTENDED_FLAG  # re-exported: the layout names the codec's users import
+from .layout import NET_TORQUE_PARTS as _NET_TORQUE_PARTS
+from .layout import REJECTION_REASONS as REJECTION_REASONS
+from .layout import BitField as BitField
+from .layout import Decoder as Decoder
+from .layout import OutputRecord as OutputRecord
+from .layout import RxField, TimeoutCheck, TxField
+from .layout import RxMessage as RxMessage
+from .layout import TxMessage as TxMessage
+from .layout import find_signal as _find_signal
+from .layout import key_of as key_of
+from .layout import unit_to_si as unit_to_si
+from .measurement import Measurement
 from .vehicle import VehicleParams
-
-#: Flag added to a 29-bit identifier to key it apart from an 11-bit one.
-EXTENDED_FLAG = 0x8000_0000
-
-_NET_TORQUE_PARTS = ("engine_torque_indicated_nm", "engine_torque_friction_nm", "isg_torque_nm")
 
 #: Quantities a mapping must supply. The nominal net torque may instead come from its three parts.
 REQUIRED_INPUTS = (
@@ -60,313 +54,6 @@ REQUIRED_INPUTS = (
     "gearbox_clutch_engaged",
     "engine_clutch_state",
 )
-
-
-def unit_to_si(unit: str, vehicle: VehicleParams) -> float:
-    """Factor from a DBC unit to SI (tyre speeds become wheel angular speed, rad/s)."""
-    factors = {
-        "rpm": 2.0 * math.pi / 60.0,
-        "rad/s": 1.0,
-        "km/h": 1.0 / (3.6 * vehicle.wheel_radius_m),
-        "m/s": 1.0 / vehicle.wheel_radius_m,
-        "Nm": 1.0,
-        "1": 1.0,
-        "%": 0.01,
-    }
-    return factors[unit]
-
-
-def key_of(arbitration_id: int, is_extended: bool) -> int:
-    """Dictionary key of a frame identifier (29-bit IDs carry `EXTENDED_FLAG`)."""
-    return arbitration_id | EXTENDED_FLAG if is_extended else arbitration_id
-
-
-@dataclass(frozen=True, slots=True)
-class BitField:
-    """Where a signal's raw bits are: shift into the little- or big-endian payload integer, mask."""
-
-    big_endian: bool
-    shift: int
-    length: int
-    signed: bool
-    is_float: bool
-
-    @property
-    def mask(self) -> int:
-        return (1 << self.length) - 1
-
-    @staticmethod
-    def of(signal: Any, payload_bytes: int) -> BitField:
-        """The bit field of a cantools signal in a payload of `payload_bytes` bytes."""
-        if signal.byte_order == "little_endian":
-            shift = signal.start
-        else:
-            msb = (signal.start // 8) * 8 + (7 - signal.start % 8)
-            shift = payload_bytes * 8 - msb - signal.length
-        return BitField(
-            signal.byte_order != "little_endian",
-            shift,
-            signal.length,
-            signal.is_signed,
-            bool(signal.is_float),
-        )
-
-    def extract(self, le: int, be: int) -> int:
-        """Raw unsigned bits of this field from the payload read both ways."""
-        return ((be if self.big_endian else le) >> self.shift) & self.mask
-
-
-_FLOAT32 = struct.Struct("<f")
-_FLOAT64 = struct.Struct("<d")
-_UINT32 = struct.Struct("<I")
-_UINT64 = struct.Struct("<Q")
-
-
-class _Field:
-    """One mapped signal of a received message, compiled."""
-
-    __slots__ = (
-        "bias",
-        "big_endian",
-        "float_struct",
-        "gain",
-        "int_struct",
-        "is_float",
-        "is_int",
-        "lookup",
-        "mask",
-        "modulus",
-        "quantity",
-        "raw_max",
-        "raw_min",
-        "shift",
-        "si_max",
-        "si_min",
-        "sign_bit",
-    )  # fmt: skip
-
-    def __init__(
-        self, quantity: str, signal: Any, ref: SignalRef, payload_bytes: int, vehicle: VehicleParams
-    ):
-        bits = BitField.of(signal, payload_bytes)
-        self.quantity = quantity
-        self.big_endian = bits.big_endian
-        self.shift = bits.shift
-        self.mask = bits.mask
-        self.sign_bit = 1 << (bits.length - 1) if bits.signed else 0
-        self.modulus = 1 << bits.length
-        self.is_float = bits.is_float
-        self.float_struct = _FLOAT32 if bits.length == 32 else _FLOAT64
-        self.int_struct = _UINT32 if bits.length == 32 else _UINT64
-        unit = unit_to_si(ref.unit, vehicle)
-        self.lookup = tuple(float(v) for v in ref.lookup)
-        if self.lookup:
-            # A lookup maps the raw DBC value to the SI value directly.
-            self.gain, self.bias = 1.0, 0.0
-        else:
-            self.gain = signal.scale * unit * ref.scale
-            self.bias = signal.offset * unit * ref.scale + ref.offset
-        # DBC range in the raw domain (no range: the raw bits themselves are the limit).
-        lo, hi = -math.inf, math.inf
-        if signal.minimum is not None and signal.maximum is not None and signal.minimum < signal.maximum:
-            a = (signal.minimum - signal.offset) / signal.scale
-            b = (signal.maximum - signal.offset) / signal.scale
-            lo, hi = (a, b) if a <= b else (b, a)
-            lo -= 1e-6
-            hi += 1e-6
-        self.raw_min, self.raw_max = lo, hi
-        self.si_min, self.si_max = ref.minimum, ref.maximum
-        self.is_int = quantity in INTEGER_QUANTITIES
-
-
-class RxMessage:
-    """A received message: its compiled fields, integrity rule and validity state."""
-
-    __slots__ = (
-        "accepted",
-        "arbitration_id",
-        "check",
-        "check_checksum",
-        "check_counter",
-        "checksum_field",
-        "counter_fail",
-        "counter_field",
-        "counter_limit",
-        "counter_modulus",
-        "counter_skips",
-        "cycle_s",
-        "decode",
-        "fields",
-        "fresh",
-        "has_net_parts",
-        "is_extended",
-        "keep",
-        "key",
-        "last_counter",
-        "last_rx_s",
-        "late_s",
-        "length",
-        "linear",
-        "name",
-        "needs_be",
-        "profile",
-        "rejected",
-        "source",
-        "timeout_s",
-        "timeouts",
-    )  # fmt: skip
-
-    def __init__(
-        self,
-        message: Any,
-        rule: MessageRule,
-        contract: ContractConfig,
-        profile: IntegrityProfile,
-        fields: list[_Field],
-        cycle_s: float,
-    ) -> None:
-        self.name: str = message.name
-        self.arbitration_id: int = message.frame_id
-        self.is_extended: bool = bool(message.is_extended_frame)
-        self.key = key_of(self.arbitration_id, self.is_extended)
-        self.length: int = message.length
-        self.cycle_s = cycle_s
-        multiple = rule.timeout_multiple or contract.timeout_multiple
-        self.timeout_s = multiple * cycle_s + 1e-6  # exactly `multiple` cycles is still fresh
-        self.late_s = min(contract.late_multiple * cycle_s + 1e-6, self.timeout_s)
-        self.profile = profile
-        checksum_name = rule.checksum_signal or contract.checksum_signal
-        counter_name = rule.counter_signal or contract.counter_signal
-        checksum = _find_signal(message, checksum_name)
-        counter = _find_signal(message, counter_name)
-        self.check_checksum = profile.checks_checksum and checksum is not None
-        self.check_counter = profile.checks_counter and counter is not None
-        self.checksum_field = BitField.of(checksum, self.length) if checksum is not None else None
-        self.counter_field = BitField.of(counter, self.length) if counter is not None else None
-        self.counter_modulus = 1 << counter.length if counter is not None else 0
-        self.keep = _keep_mask(self.length, self.checksum_field)
-        self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
-        self.linear = profile.linear_form(self.arbitration_id, self.is_extended, self.keep)
-        self.fields = tuple(fields)
-        self.counter_limit = contract.counter_fail_limit
-        self.has_net_parts = any(f.quantity in _NET_TORQUE_PARTS for f in fields)
-        integrity = [f for f in (self.checksum_field, self.counter_field) if f is not None]
-        self.needs_be = any(f.big_endian for f in fields) or any(f.big_endian for f in integrity)
-        self.rejected = [0] * len(REJECTION_REASONS)
-        self.accepted = 0
-        self.timeouts = 0
-        self.counter_skips = 0
-        self.last_counter = -1
-        self.counter_fail = 0
-        self.last_rx_s = -math.inf
-        self.fresh = False
-        #: The generated decoder (set by FrameCodec) and its source.
-        self.decode: Decoder | None = None
-        self.source = ""
-
-
-class TxMessage:
-    """A transmitted message: its compiled fields and the preallocated payload buffer."""
-
-    __slots__ = (
-        "arbitration_id",
-        "buffer",
-        "check",
-        "checksum_byte",
-        "checksum_field",
-        "compiled",
-        "counter",
-        "counter_field",
-        "counter_modulus",
-        "cycle_s",
-        "encode",
-        "fields",
-        "is_extended",
-        "keep",
-        "length",
-        "linear",
-        "name",
-        "profile",
-        "source",
-    )  # fmt: skip
-
-    def __init__(
-        self,
-        message: Any,
-        profile: IntegrityProfile,
-        fields: list[tuple[str, BitField, float, float, float, float]],
-        checksum: Any,
-        counter: Any,
-        cycle_s: float,
-    ) -> None:
-        self.name: str = message.name
-        self.arbitration_id: int = message.frame_id
-        self.is_extended: bool = bool(message.is_extended_frame)
-        self.length: int = message.length
-        self.cycle_s = cycle_s
-        self.profile = profile
-        self.buffer = bytearray(self.length)
-        # (output quantity, bit field, raw per SI unit, raw offset, raw min, raw max)
-        self.fields = tuple(fields)
-        self.checksum_field = BitField.of(checksum, self.length) if checksum is not None else None
-        self.counter_field = BitField.of(counter, self.length) if counter is not None else None
-        self.counter_modulus = 1 << counter.length if counter is not None else 0
-        self.counter = 0
-        self.keep = _keep_mask(self.length, self.checksum_field)
-        self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
-        self.linear = profile.linear_form(self.arbitration_id, self.is_extended, self.keep)
-        #: The generated encoder (set by FrameCodec) and its source.
-        self.encode: Callable[[], bytearray] | None = None
-        self.source = ""
-        # (quantity, big endian, shift, mask, raw per SI unit, raw offset, raw min, raw max)
-        self.compiled = tuple(
-            (q, b.big_endian, b.shift, b.mask, g, o, lo, hi) for q, b, g, o, lo, hi in fields
-        )
-        cf = self.checksum_field
-        self.checksum_byte = -1
-        if cf is not None and cf.length == 8 and cf.shift % 8 == 0:
-            self.checksum_byte = (self.length - 1 - cf.shift // 8) if cf.big_endian else cf.shift // 8
-
-
-class OutputRecord:
-    """Values the compensator transmits, SI (c_hat and excitation dimensionless, torque in N·m)."""
-
-    __slots__ = tuple(OUTPUT_QUANTITIES)
-
-    def __init__(self) -> None:
-        for name in OUTPUT_QUANTITIES:
-            setattr(self, name, 0.0)
-
-    c_hat: float
-    compensated_torque_nm: float
-    state: float
-    reason: float
-    excitation: float
-    rejected_frames: float
-    timeout_events: float
-    overruns: float
-    adapt_periods: float
-
-
-def _find_signal(message: Any, name: str) -> Any:
-    for signal in message.signals:
-        if signal.name == name:
-            return signal
-    return None
-
-
-def _keep_mask(length: int, field: BitField | None) -> bytes:
-    """Per-byte AND mask that zeroes the checksum field's bits."""
-    keep = bytearray(b"\xff" * length)
-    if field is not None:
-        total = length * 8
-        for bit in range(field.shift, field.shift + field.length):
-            if field.big_endian:
-                byte = (total - 1 - bit) // 8
-                keep[byte] &= ~(1 << (bit % 8)) & 0xFF
-            else:
-                keep[bit // 8] &= ~(1 << (bit % 8)) & 0xFF
-    return bytes(keep)
 
 
 def load_dbc(path: Path) -> Any:
@@ -426,7 +113,7 @@ class FrameCodec:
             rx.decode = decoder
             self.decoders[key] = decoder
         #: `check_timeouts` without its call layer (the loop calls it every step).
-        self.timeout_check: TimeoutCheck = compile_timeout_check(self)
+        self.timeout_check: TimeoutCheck = compile_timeout_check(self._rx_list, self)
 
     @classmethod
     def from_contract(cls, contract: ContractConfig, vehicle: VehicleParams) -> FrameCodec:
@@ -494,7 +181,7 @@ class FrameCodec:
                 "a mapping {message, signal, unit} (the nominal net torque may instead "
                 "come from its three parts)",
             )
-        by_message: dict[str, list[_Field]] = {}
+        by_message: dict[str, list[RxField]] = {}
         for quantity, ref in inputs.items():
             key = f"contract.inputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)
@@ -513,7 +200,7 @@ class FrameCodec:
                     "a lookup only on an integer signal with scale 1, offset 0",
                 )
             by_message.setdefault(message.name, []).append(
-                _Field(quantity, signal, ref, message.length, vehicle)
+                RxField(quantity, signal, ref, message.length, vehicle)
             )
         for name, rule_key in ((n, f"contract.messages.{n}") for n in contract.messages):
             self._message(dbc, name, cfg, rule_key)
@@ -534,7 +221,7 @@ class FrameCodec:
             self.rx[rx.key] = rx
 
     def _build_tx(self, dbc: Any, contract: ContractConfig, cfg: str) -> None:
-        by_message: dict[str, list[tuple[str, BitField, float, float, float, float]]] = {}
+        by_message: dict[str, list[TxField]] = {}
         for quantity, ref in contract.outputs.items():
             key = f"contract.outputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)

@@ -3,9 +3,10 @@
 `compile_decoder` turns one compiled `RxMessage` (its fields' shifts, masks, signs, ranges
 and affine conversions to SI, its integrity rule) into a function ``decode(data, t_s) ->
 bool`` whose constants are literals, as cantools compiles its codecs when a database
-loads. The function runs the checks of `firmware_py.codec` in the same order, counts a
-rejection in ``rx.rejected`` and returns False before any value is written, or writes
-every value and returns True. Its source is kept in ``rx.source`` for inspection.
+loads. The function runs the checks in the order `firmware_py.layout.REJECTION_REASONS`
+gives, counts a rejection in ``rx.rejected`` and returns False before any value is written,
+or writes every value and returns True. Its source is kept in ``rx.source`` and registered
+by `firmware_py.generated` (tracebacks show its lines; ``torquecomp dbc show-code`` prints it).
 
 An integer field of up to `TABLE_MAX_BITS` bits is decoded by one subscript into a table of
 every bit pattern's value (`value_table`; None where the range rejects it), which replaces the
@@ -19,22 +20,23 @@ cachegrind (docs/perf.md), since wall-clock time on a shared machine varies by Â
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
+from .generated import compile_source
 from .integrity import IntegrityProfile, LinearChecksum
+from .layout import CHECKSUM as _CHECKSUM
+from .layout import COUNTER as _COUNTER
+from .layout import LENGTH as _LENGTH
+from .layout import NAN as _NAN
+from .layout import RANGE as _RANGE
+from .layout import BitField, OutputRecord, RxField, RxMessage, TimeoutFlags, TxMessage
+from .layout import Decoder as Decoder  # re-exported: the generated functions' types
+from .layout import Encoder as Encoder
+from .layout import TimeoutCheck as TimeoutCheck
 from .measurement import SAMPLE_TIMES, Measurement
-
-if TYPE_CHECKING:
-    from .codec import BitField, FrameCodec, OutputRecord, RxMessage, TxMessage, _Field
-
-#: Rejection reasons, in the order they are checked (index = the counter slot in ``rx.rejected``).
-REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
-_LENGTH, _CHECKSUM, _COUNTER, _NAN, _RANGE = range(len(REJECTION_REASONS))
-
-Decoder = Callable[[bytes | bytearray, float], bool]
 
 
 def _word(big_endian: bool) -> str:
@@ -65,7 +67,7 @@ FieldValue = float | int | None
 _TABLES: dict[tuple[Any, ...], tuple[FieldValue, ...]] = {}
 
 
-def value_table(f: _Field) -> tuple[FieldValue, ...]:
+def value_table(f: RxField) -> tuple[FieldValue, ...]:
     """The decoded value of every bit pattern of integer field `f` (index: the pattern), as the
     generated arithmetic computes it: SI (an int for an integer quantity, or where the conversion
     is the identity), None where the DBC range, the lookup or the mapping's SI limits reject it.
@@ -283,23 +285,21 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     emit("    rx.fresh = True")
     emit("    return True")
     source = "\n".join(lines) + "\n"
-    namespace = dict(constants)
-    exec(compile(source, f"<torquecomp decoder {rx.name}>", "exec"), namespace)
+    namespace = compile_source(source, "decode", rx.name, dict(constants))
     rx.source = source
     decoder: Decoder = namespace["decode"]
     return decoder
 
 
-TimeoutCheck = Callable[[float], None]
-
-
-def compile_timeout_check(codec: FrameCodec) -> TimeoutCheck:
-    """`check(now_s)`: `FrameCodec.check_timeouts` as straight-line code, one block per message
-    with its late and timeout thresholds (s) and counter limit as literals."""
+def compile_timeout_check(messages: Sequence[RxMessage], codec: TimeoutFlags) -> TimeoutCheck:
+    """`check(now_s)`: `FrameCodec.check_timeouts` as straight-line code over `messages`, one block
+    per message with its late and timeout thresholds (s) and counter limit as literals; it counts
+    the events in ``codec.timeout_events`` and sets ``codec.all_fresh``, ``all_valid`` and
+    ``all_current``."""
     lines = ["def check(now_s):", "    current = fresh = valid = True"]
     emit = lines.append
     namespace: dict[str, Any] = {"codec": codec}
-    for i, rx in enumerate(codec.rx.values()):
+    for i, rx in enumerate(messages):
         r = f"rx{i}"
         namespace[r] = rx
         emit(f"    age = now_s - {r}.last_rx_s  # {rx.name}")
@@ -319,12 +319,9 @@ def compile_timeout_check(codec: FrameCodec) -> TimeoutCheck:
     emit("    codec.all_valid = valid")
     emit("    codec.all_current = current and fresh")
     source = "\n".join(lines) + "\n"
-    exec(compile(source, "<torquecomp timeout check>", "exec"), namespace)
+    compile_source(source, "timeout-check", "", namespace)
     check: TimeoutCheck = namespace["check"]
     return check
-
-
-Encoder = Callable[[], bytearray]
 
 
 def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
@@ -402,7 +399,7 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
     if linear is not None:
         namespace.update(zip(_table_names(linear), linear.tables, strict=True))
     source = "\n".join(lines) + "\n"
-    exec(compile(source, f"<torquecomp encoder {tx.name}>", "exec"), namespace)
+    compile_source(source, "encode", tx.name, namespace)
     tx.source = source
     encoder: Encoder = namespace["make"]()
     return encoder
