@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from .generated import compile_source
 from .measurement import Measurement
 
 #: Sample-time attribute -> the quantities it times (one frame each), in state order.
@@ -130,6 +131,6 @@ class SampleAligner:
         self.delay_s = delay_s
         self.max_span_s = max_span_s
         namespace: dict[str, object] = {"delay": delay_s, "max_span": max_span_s, "nan": _NAN}
-        exec(compile(_source(), "<torquecomp sample aligner>", "exec"), namespace)
+        compile_source(_source(), "align", "", namespace)
         make: Callable[[], AlignFunction] = namespace["make"]  # type: ignore[assignment]
         self.align: AlignFunction = make()

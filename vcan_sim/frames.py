@@ -17,6 +17,7 @@ from typing import Any
 
 import cantools
 
+from firmware_py.generated import compile_source
 from firmware_py.integrity import IntegrityProfile, get_profile
 
 COUNTER_SIGNAL = "AliveCounter"
@@ -114,7 +115,7 @@ class FramePacker:
         ]
         check = self.profile.checker(self.frame_id, self.is_extended, self.keep)
         namespace: dict[str, Any] = {"check": check, "round": round}
-        exec("\n".join(lines), namespace)  # the code is built from the DBC's numbers only
+        compile_source("\n".join(lines) + "\n", "pack", self.name, namespace)  # from the DBC's numbers only
         fn: Callable[[Sequence[float], int], bytearray] = namespace["pack"]
         return fn
 
