@@ -1,9 +1,17 @@
-"""`torquecomp dbc`: list, check and decode, on the shipped sample log (golden counts)."""
+"""`torquecomp dbc`: list, check and decode, on the shipped sample log (golden counts); show-code."""
 
 from __future__ import annotations
 
 import json
+import linecache
+import re
 
+import pytest
+
+from firmware_py.cli import main
+from firmware_py.codec import FrameCodec
+from firmware_py.config import Config
+from firmware_py.logs import LogStats, read_frames
 from tests.conftest import FILES, ROOT, run_cli
 
 SAMPLE = ROOT / "dbc" / "samples" / "paper_faults.log"
@@ -53,3 +61,87 @@ def test_decode_table_output_and_bad_log() -> None:
     result = run_cli("dbc", "decode", "/nonexistent.log")
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1
     assert "no such log file" in result.stderr
+
+
+_HEADER = re.compile(r"^# <torquecomp-generated (\S+)(?: ([^ #>]+))?(?: #\d+)?>$")
+
+
+def _printed_code(text: str) -> dict[tuple[str, str], tuple[str, str]]:
+    """`dbc show-code` output -> {(kind, name): (file name, source)}."""
+    chunks: dict[tuple[str, str], tuple[str, str]] = {}
+    key: tuple[str, str] | None = None
+    filename, lines = "", []
+    for line in [*text.splitlines(keepends=True), "# <torquecomp-generated end>\n"]:
+        match = _HEADER.match(line.rstrip("\n"))
+        if match:
+            if key is not None:
+                chunks[key] = (filename, "".join(lines).rstrip("\n") + "\n")
+            key, filename, lines = (match[1], match[2] or ""), line[2:].rstrip("\n"), []
+        elif not line.startswith("# bound at compile time: "):
+            lines.append(line)
+    return chunks
+
+
+def test_show_code_prints_the_code_the_codec_runs(
+    shipped_config: Config, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Each printed source is the one the running function was compiled from (its code object's
+    file name and the linecache entry under it), and executing the printed text with the
+    function's constants decodes, checks and encodes exactly as the codec does."""
+    assert main(["dbc", "show-code"]) == 0
+    printed = _printed_code(capsys.readouterr().out)
+    codec = FrameCodec.from_contract(shipped_config.contract, shipped_config.vehicle)
+    rerun = FrameCodec.from_contract(shipped_config.contract, shipped_config.vehicle)
+    functions = [("decode", rx.name, rx.decode) for rx in codec.rx.values()]
+    functions += [("encode", tx.name, tx.encode) for tx in codec.tx]
+    functions.append(("timeout-check", "", codec.timeout_check))
+    assert sorted(printed) == sorted((kind, name) for kind, name, _ in functions)
+    for kind, name, function in functions:
+        assert function is not None
+        filename, source = printed[(kind, name)]
+        assert function.__code__.co_filename == filename, (kind, name)
+        assert "".join(linecache.getlines(filename)) == source
+    # the printed text, run with the constants of a second codec's functions, in their place
+    for key, rx in rerun.rx.items():
+        namespace = dict(rerun.decoders[key].__globals__)
+        exec(printed[("decode", rx.name)][1], namespace)
+        rerun.decoders[key] = namespace["decode"]
+    namespace = dict(rerun.timeout_check.__globals__)
+    exec(printed[("timeout-check", "")][1], namespace)
+    rerun.timeout_check = namespace["check"]
+    for tx in rerun.tx:
+        assert tx.encode is not None
+        namespace = dict(tx.encode.__globals__)
+        exec(printed[("encode", tx.name)][1], namespace)
+        tx.encode = namespace["make"]()
+    for t_s, key, data in read_frames(str(SAMPLE), LogStats()):
+        assert codec.decode(key, data, t_s) == rerun.decode(key, data, t_s)
+        assert vars_of(codec.measurement) == vars_of(rerun.measurement)
+        codec.check_timeouts(t_s)
+        rerun.check_timeouts(t_s)
+        assert (codec.all_fresh, codec.all_valid, codec.all_current) == (
+            rerun.all_fresh,
+            rerun.all_valid,
+            rerun.all_current,
+        )
+    assert codec.per_message() == rerun.per_message() and codec.timeout_events == rerun.timeout_events
+    assert sum(row["accepted"] for row in codec.per_message().values()) > 1000
+    for step in range(50):
+        for out in (codec.outputs, rerun.outputs):
+            out.c_hat, out.compensated_torque_nm, out.rejected_frames = 0.5 + step / 100, -step * 3.3, step
+        for a, b in zip(codec.tx, rerun.tx, strict=True):
+            assert bytes(codec.encode(a)) == bytes(rerun.encode(b))
+
+
+def vars_of(m: object) -> dict[str, object]:
+    return {name: getattr(m, name) for name in type(m).__slots__}  # type: ignore[attr-defined]
+
+
+def test_show_code_of_one_message_and_of_an_unknown_one() -> None:
+    result = run_cli("dbc", "show-code", "EMS_DATA", "--config", str(FILES / "other_vehicle.toml"))
+    assert result.returncode == 0, result.stderr
+    assert list(_printed_code(result.stdout)) == [("decode", "EMS_DATA")]
+    assert result.stdout.count("def decode(data, t_s):") == 1
+    result = run_cli("dbc", "show-code", "NO_SUCH")
+    assert result.returncode == 2 and result.stdout == ""
+    assert len(result.stderr.strip().splitlines()) == 1 and "'NO_SUCH'" in result.stderr

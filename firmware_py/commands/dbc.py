@@ -1,4 +1,5 @@
-"""`torquecomp dbc`: list the bus contract, check a DBC plus mapping, decode a log through the codec."""
+"""`torquecomp dbc`: list the bus contract, check a DBC plus mapping, decode a log through the codec,
+print the code generated for the contract."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import Any
 from ..codec import REJECTION_REASONS, FrameCodec
 from ..config import Config
 from ..errors import LogFormatError
+from ..generated import GeneratedSource, source_of
 from ..logs import LogStats, read_frames
 from ..measurement import QUANTITY_UNITS
 from . import add_config_option, config_from
@@ -34,6 +36,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument("log", metavar="LOG", help="CAN log: candump -L .log, .asc, .blf, .trc, .csv (.gz)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     p.set_defaults(func=_decode)
+
+    p = actions.add_parser(
+        "show-code", help="print the decoders, encoders and timeout check generated for the contract"
+    )
+    add_config_option(p)
+    p.add_argument("message", metavar="MESSAGE", nargs="?", help="only this message's decoder or encoder")
+    p.set_defaults(func=_show_code)
 
 
 def _codec(config: Config) -> FrameCodec:
@@ -155,4 +164,47 @@ def _decode(args: argparse.Namespace) -> int:
     print("decoded values (SI): quantity  min  max  last")
     for q, r in report["quantities"].items():
         print(f"  {q:<28} {r['min']:>12.4f} {r['max']:>12.4f} {r['last']:>12.4f}  {QUANTITY_UNITS[q]}")
+    return 0
+
+
+def generated_code(codec: FrameCodec, message: str | None = None) -> list[tuple[GeneratedSource, Any]]:
+    """(source, function) of each generated function `codec` runs: every decoder, every encoder,
+    then the timeout check; or only the decoder and encoder of `message`. The source is found
+    through the function's own code object, so what is listed is what runs."""
+    functions: list[Any] = [rx.decode for rx in codec.rx.values() if message in (None, rx.name)]
+    functions += [tx.encode for tx in codec.tx if message in (None, tx.name)]
+    if message is None:
+        functions.append(codec.timeout_check)
+    found = [(source_of(f), f) for f in functions]
+    return [(s, f) for s, f in found if s is not None]
+
+
+def _bound_names(function: Any) -> str:
+    """The names the generated module was given (its constants, not what it defines), one line."""
+    own = function.__code__.co_filename
+    names = [
+        name
+        for name, value in function.__globals__.items()
+        if not name.startswith("__") and getattr(getattr(value, "__code__", None), "co_filename", "") != own
+    ]
+    return ", ".join(names)
+
+
+def _show_code(args: argparse.Namespace) -> int:
+    codec = _codec(config_from(args))
+    code = generated_code(codec, args.message)
+    if not code:
+        names = [rx.name for rx in codec.rx.values()] + [tx.name for tx in codec.tx]
+        print(
+            f"torquecomp dbc: error: no generated code for message {args.message!r}"
+            f" (the codec reads or sends: {', '.join(names)})",
+            file=sys.stderr,
+        )
+        return 2
+    for i, (generated, function) in enumerate(code):
+        if i:
+            print()
+        print(f"# {generated.filename}")
+        print(f"# bound at compile time: {_bound_names(function)}")
+        print(generated.source, end="")
     return 0
