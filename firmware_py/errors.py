@@ -21,3 +21,7 @@ class ConfigError(TorquecompError):
 
 class LogFormatError(TorquecompError):
     """A log file that cannot be read at all (unknown suffix, unreadable, not the format it claims)."""
+
+
+class CommandUnavailable(TorquecompError):
+    """A plug-in subcommand that cannot run in this installation; the message says what it needs."""

@@ -124,7 +124,7 @@ def test_report_fills_the_marked_section(tmp_path, accuracy) -> None:
 def test_metrics_measure_the_drift_while_held() -> None:
     from array import array
 
-    from tools.bench.cases import Trajectory, metrics
+    from torquecomp_tools.bench.cases import Trajectory, metrics
 
     # C drifts 1.0 -> 0.9 over 1000 s; Ĉ follows except for a hold from 400 s to 600 s
     t = array("d", (float(k) for k in range(1001)))
@@ -141,8 +141,8 @@ def test_metrics_measure_the_drift_while_held() -> None:
 def test_decompose_reproduces_the_replay_and_the_plants_inputs_give_the_ideal_tier() -> None:
     from firmware_py.config import default_config_path, load_config
     from firmware_py.laws import DEFAULT_LAW
-    from tools.bench.cases import Case
-    from tools.bench.decompose import decompose, parse_swap
+    from torquecomp_tools.bench.cases import Case
+    from torquecomp_tools.bench.decompose import decompose, parse_swap
 
     r = decompose(load_config(default_config_path()), Case("paper", 0.77, 1.0, 1), DEFAULT_LAW, ["all"])
     assert r["rerun_error"] == r["production_error"]  # the recorded inputs are the replay's, exactly
@@ -168,8 +168,8 @@ def test_decompose_takes_the_plants_values_at_the_instants_the_loop_aligned_to()
 
     from firmware_py.config import default_config_path, load_config
     from firmware_py.laws import DEFAULT_LAW
-    from tools.bench.cases import Case, simulate
-    from tools.bench.decompose import _SLOTS, _plant_column, record
+    from torquecomp_tools.bench.cases import Case, simulate
+    from torquecomp_tools.bench.decompose import _SLOTS, _plant_column, record
 
     run = simulate(Case("paper", 0.77, 1.0, 1))
     rec = record(load_config(default_config_path()), run, DEFAULT_LAW)

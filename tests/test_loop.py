@@ -13,7 +13,7 @@ from firmware_py.loop import CompensatorLoop, NullSink, Schedule, replay_frames
 from firmware_py.replay import RecordingLoop, run_replay
 from firmware_py.wiring import build_compensator
 from tests.conftest import ROOT
-from tools.bench.alloc import AllocationProbe, decode_and_step
+from torquecomp_tools.bench.alloc import AllocationProbe, decode_and_step
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE_ROOTS = {
     "firmware_py": "firmware_py",
     "vcan_sim": "vcan_sim",
-    "tools": "tools",
+    "torquecomp_tools": "torquecomp_tools",
     "dbc": "torquecomp_contract",
 }
 
@@ -99,7 +99,7 @@ def test_the_installed_commands_run(installed: Path, tmp_path: Path) -> None:
         [
             sys.executable,
             "-c",
-            "import firmware_py, tools.bench; print(firmware_py.__file__, tools.bench.__file__)",
+            "import firmware_py, torquecomp_tools.bench as b; print(firmware_py.__file__, b.__file__)",
         ],
         cwd=tmp_path,
         env=env,
@@ -107,3 +107,22 @@ def test_the_installed_commands_run(installed: Path, tmp_path: Path) -> None:
         text=True,
     )
     assert all(Path(p).is_relative_to(installed) for p in where.stdout.split()), where.stdout
+
+
+def test_only_project_scoped_packages_are_installed(installed: Path) -> None:
+    """No generic top-level name (such as `tools`) lands in site-packages, nor the QEMU harness."""
+    top = {p.name for p in installed.iterdir() if not p.name.endswith(".dist-info") and p.name != "bin"}
+    assert top == set(PACKAGE_ROOTS.values())
+    assert not list(installed.rglob("vcan-vm.sh")) and not list(installed.rglob("harness.py"))
+
+
+def test_the_installed_plugins_are_found_through_their_entry_points(installed: Path, tmp_path: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(installed)}
+    code = "from firmware_py import cli\nprint(' '.join(f'{p.name}={p.target}' for p in cli.plugins()))\n"
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, check=True
+    )
+    assert result.stdout.split() == [
+        "bench=torquecomp_tools.bench:add_parser",
+        "plot=torquecomp_tools.plot:add_parser",
+    ]

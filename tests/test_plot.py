@@ -1,4 +1,4 @@
-"""`torquecomp plot DIR`: the paper's Figs. 2-8 from a replay folder (tools/plot.py)."""
+"""`torquecomp plot DIR`: the paper's Figs. 2-8 from a replay folder (torquecomp_tools/plot.py)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ pytest.importorskip("matplotlib")
 from firmware_py import cli
 from firmware_py.config import default_config_path, load_config
 from firmware_py.replay import TRAJECTORY_COLUMNS, run_replay
-from tools import plot
+from torquecomp_tools import plot
 
 FIGURES = [
     "fig2_speeds.png",
@@ -46,12 +46,6 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-@pytest.fixture(autouse=True)
-def only_plot(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The real `main`, with only this subcommand registered (other subcommands are not under test)."""
-    monkeypatch.setattr(cli, "_COMMANDS", ("tools.plot",))
-
-
 def png_size(path: Path) -> tuple[int, int]:
     """Width and height from a PNG's IHDR; fails unless the file starts like a PNG."""
     head = path.read_bytes()[:24]
@@ -68,8 +62,7 @@ def one_error_line(err: str) -> str:
     return lines[0]
 
 
-def test_cli_registers_plot(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.undo()  # the shipped list of subcommands
+def test_cli_registers_plot() -> None:
     parser = cli.build_parser()
     args = parser.parse_args(["plot", "some/dir", "--dpi", "80"])
     assert args.func is plot._plot

@@ -12,9 +12,9 @@ from types import SimpleNamespace
 
 import pytest
 
-from tools.bench import stalls
-from tools.bench.hil import LATE_STEP_S, Probe
-from tools.bench.stalls import Stall, StallProbe
+from torquecomp_tools.bench import stalls
+from torquecomp_tools.bench.hil import LATE_STEP_S, Probe
+from torquecomp_tools.bench.stalls import Stall, StallProbe
 
 
 def _stalls(*spans: tuple[float, float]) -> list[Stall]:
@@ -141,7 +141,7 @@ def test_a_probe_ends_when_the_bench_that_started_it_is_killed() -> None:
             sys.executable,
             "-c",
             "import sys, time\n"
-            "from tools.bench.stalls import StallProbe\n"
+            "from torquecomp_tools.bench.stalls import StallProbe\n"
             f"p = StallProbe([{cpu}]); p.start(); print(p.pids[0], flush=True); time.sleep(60)",
         ],
         stdout=subprocess.PIPE,

@@ -8,15 +8,18 @@ Results section from those files.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 from pathlib import Path
 from typing import Any
 
-import vcan_sim  # noqa: F401  (the benches need the simulator; without it `bench` is not offered)
 from firmware_py.commands import add_config_option, config_from
+from firmware_py.errors import CommandUnavailable
 
 
 def add_parser(sub: Any) -> None:
-    """Register `bench` and its actions."""
+    """Register `bench` and its actions; unavailable without the simulator package `vcan_sim`."""
+    if importlib.util.find_spec("vcan_sim") is None:
+        raise CommandUnavailable("needs the simulator package vcan_sim, which is not installed")
     parser = sub.add_parser("bench", help="measure accuracy, performance and the HIL loop")
     actions = parser.add_subparsers(dest="action", metavar="BENCH", required=True)
 
@@ -68,7 +71,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--no-stall-probe",
         action="store_true",
-        help="do not run the machine-stall probe (a real-time process per CPU; tools/bench/stalls.py)",
+        help="do not run the machine-stall probe (a real-time process per CPU; "
+        "torquecomp_tools/bench/stalls.py)",
     )
     p.set_defaults(func=_hil)
 

@@ -13,7 +13,7 @@ CAP_SYS_NICE) the probe still runs, and says so: its stalls then include the gue
 Times are CLOCK_MONOTONIC (`time.monotonic`), shared by all processes, so the bench matches the
 probe's stalls against its own late steps (`count_overlapping`).
 
-Run alone: ``python -m tools.bench.stalls --cpu N`` probes until SIGTERM or SIGINT, then prints
+Run alone: ``python -m torquecomp_tools.bench.stalls --cpu N`` probes until SIGTERM or SIGINT, then prints
 one JSON object (`ProbeReport` fields) on standard output; it exits by itself, status 1, within
 0.1 s of its parent's end (a killed bench leaves no real-time process behind).
 """
@@ -140,7 +140,7 @@ class StallProbe:
         for cpu in self.cpus:
             self._procs.append(
                 subprocess.Popen(
-                    [sys.executable, "-m", "tools.bench.stalls", "--cpu", str(cpu)],
+                    [sys.executable, "-m", "torquecomp_tools.bench.stalls", "--cpu", str(cpu)],
                     stdout=subprocess.PIPE,
                     text=True,
                 )
@@ -293,7 +293,9 @@ def summary(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m tools.bench.stalls", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m torquecomp_tools.bench.stalls", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("--cpu", type=int, required=True, help="the CPU to probe")
     args = parser.parse_args(argv)
     stopped = False

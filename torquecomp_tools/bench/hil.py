@@ -11,7 +11,7 @@ Measured, with the daemon's monotonic clock:
 - jitter: how late each step woke up against its absolute 10 ms grid;
 - overruns: periods the loop missed; dropped mapped frames: ECU frames the simulator sent on
   mapped identifiers minus the frames that reached the codec;
-- the machine's own stalls (`tools.bench.stalls`, a real-time probe process per CPU) and how many
+- the machine's own stalls (`torquecomp_tools.bench.stalls`, a real-time probe process per CPU) and how many
   of the late steps (woken more than `LATE_STEP_S` after their deadline) and overruns fell into
   one, against how many would by chance.
 """

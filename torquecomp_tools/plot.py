@@ -36,6 +36,7 @@ adaptation period shorter than about a pixel is drawn a pixel wide.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import sys
@@ -49,7 +50,7 @@ import numpy as np
 import numpy.typing as npt
 
 from firmware_py.commands import add_config_option, config_from
-from firmware_py.errors import TorquecompError
+from firmware_py.errors import CommandUnavailable, TorquecompError
 from firmware_py.states import EstReason, EstState
 
 if TYPE_CHECKING:
@@ -100,7 +101,9 @@ COLORS = {
 
 
 def add_parser(sub: Any) -> None:
-    """Register `plot`."""
+    """Register `plot`; unavailable without matplotlib (the `plot` extra)."""
+    if importlib.util.find_spec("matplotlib") is None:
+        raise CommandUnavailable(INSTALL_HINT)
     p = sub.add_parser(
         "plot",
         help="figures like the paper's Figs. 2-8 from a replay or bench output folder (needs matplotlib)",

@@ -52,7 +52,8 @@ def render(results: Path) -> str:
             "### Performance",
             "",
             f"Measured on {prf['machine']['summary']} "
-            f"(`torquecomp bench perf --json {results}/perf.json`; method in `tools/bench/perf.py`).",
+            f"(`torquecomp bench perf --json {results}/perf.json`; "
+            "method in `torquecomp_tools/bench/perf.py`).",
             "",
             perf.report(prf),
             "",

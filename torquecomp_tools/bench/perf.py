@@ -15,7 +15,7 @@ Method (printed with the results):
 - step time: `CompensatorLoop.step` (estimator, timeouts, encoding; decoding excluded), timed one
   by one with `perf_counter_ns` over the long log's first 60,000 periods, and `Estimator.step`
   alone over the paper's scenario (where it adapts most of the time);
-- allocation: `tools.bench.alloc.AllocationProbe` over 30,000 steady periods of decode + step.
+- allocation: `torquecomp_tools.bench.alloc.AllocationProbe` over 30,000 steady periods of decode + step.
 Everything runs in one process on one core; the machine's load average is recorded.
 """
 
