@@ -3,8 +3,8 @@
 `load_config(path)` reads the file, checks every key against the dataclass that
 holds it (unknown keys, missing keys, wrong types, physically meaningless values)
 and raises `ConfigError` naming the file, the key, what was found and what was
-expected. Nothing here reads the DBC; `firmware_py.contract` checks the mapping
-against it. The shipped, commented example is `dbc/torquecomp.toml`.
+expected. Nothing here reads the DBC; `firmware_py.codec.FrameCodec.from_contract`
+checks the mapping against it. The shipped, commented example is `dbc/torquecomp.toml`.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TypeVar
 
 from .errors import ConfigError
+from .laws.params import LAW_PARAMS, EstimatorParams, LawParams
 from .measurement import QUANTITY_UNITS
 from .vehicle import VehicleParams
 
@@ -189,8 +190,8 @@ class Config:
     bus: BusConfig
     contract: ContractConfig
     vehicle: VehicleParams
-    estimator: Any  # firmware_py.laws.params.EstimatorParams
-    law_params: Mapping[str, Any]  # law name -> its params dataclass
+    estimator: EstimatorParams
+    law_params: Mapping[str, LawParams]  # law name -> its params dataclass
     loop: LoopConfig
     persistence: PersistenceConfig
 
@@ -319,9 +320,8 @@ def _build_contract(file: str, table: object) -> ContractConfig:
     )
 
 
-def _build_estimator(file: str, table: object) -> tuple[Any, dict[str, Any]]:
-    from .laws import LAWS
-    from .laws.params import LAW_PARAMS, EstimatorParams
+def _build_estimator(file: str, table: object) -> tuple[EstimatorParams, dict[str, LawParams]]:
+    from .laws import LAWS  # the laws' code, only where a configuration is loaded
 
     if not isinstance(table, dict):
         raise ConfigError(file, "estimator", _describe(table), "a table")
@@ -330,7 +330,7 @@ def _build_estimator(file: str, table: object) -> tuple[Any, dict[str, Any]]:
     estimator = build_dataclass(EstimatorParams, rest, file, "estimator")
     if estimator.law not in LAWS:
         raise ConfigError(file, "estimator.law", repr(estimator.law), f"one of: {', '.join(sorted(LAWS))}")
-    law_params: dict[str, Any] = {
+    law_params: dict[str, LawParams] = {
         name: build_dataclass(cls, law_tables.get(name, {}), file, f"estimator.{name}")
         for name, cls in LAW_PARAMS.items()
     }

@@ -21,12 +21,11 @@ Outside ADAPTING and CONVERGED, Ĉ is held bit for bit. Nothing here allocates p
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 from .enable import EnableLogic
 from .laws import make_law
 from .laws.base import Law
-from .laws.params import EstimatorParams
+from .laws.params import EstimatorParams, LawParams
 from .measurement import Measurement
 from .states import EstReason, EstState
 from .vehicle import VehicleParams
@@ -52,7 +51,6 @@ class Estimator:
 
     Attributes (updated by every `step`):
         c_hat: the estimate Ĉ.
-        compensated_torque_nm: Ĉ · T'_e_net of the latest measurement, N·m.
         state: an `EstState`.
         reason: an `EstReason` (NONE while adapting).
         excitation: the law's excitation figure in [0, 1].
@@ -66,7 +64,6 @@ class Estimator:
         "adapt_periods",
         "adapting_steps",
         "c_hat",
-        "compensated_torque_nm",
         "enable",
         "excitation",
         "law",
@@ -77,7 +74,10 @@ class Estimator:
     )
 
     def __init__(
-        self, vehicle: VehicleParams, params: EstimatorParams | None = None, law_params: Any = None
+        self,
+        vehicle: VehicleParams,
+        params: EstimatorParams | None = None,
+        law_params: LawParams | None = None,
     ) -> None:
         """`params` None: defaults; `law_params`: the chosen law's parameter dataclass (None: defaults)."""
         self.vehicle = vehicle
@@ -91,7 +91,6 @@ class Estimator:
         self.state = _S_INIT
         self.reason = _R_STARTUP
         self.c_hat = self.law.c_hat
-        self.compensated_torque_nm = 0.0
         self.excitation = 0.0
         self.adapting_steps = 0
         self.adapt_periods = self.law.adapt_periods
@@ -125,7 +124,7 @@ class Estimator:
                 law.step(m, dt_s, False)
                 self.state = _S_INIT
                 self.reason = _R_STARTUP
-                self._publish(m)
+                self._publish()
                 return
         reason = self.enable.update(m, dt_s, inputs_valid, inputs_fresh)
         if reason is _R_INPUT_STALE or reason is _R_INPUT_INVALID:
@@ -151,13 +150,11 @@ class Estimator:
                 self.state = _S_HOLD
                 reason = _R_CLUTCH_SETTLING if law.settling else _R_LOW_EXCITATION
         self.reason = reason
-        self._publish(m)
+        self._publish()
 
-    def _publish(self, m: Measurement) -> None:
+    def _publish(self) -> None:
         law = self.law
-        c = law.c_hat
-        self.c_hat = c
-        self.compensated_torque_nm = c * m.engine_torque_nominal_nm
+        self.c_hat = law.c_hat
         self.excitation = law.excitation
         self.adapt_periods = law.adapt_periods
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .candump import MAX_TIMESTAMP_S, parse_block
+from .candump import MAX_TIMESTAMP_S, Frame, parse_block
 from .codec import EXTENDED_FLAG
 from .errors import LogFormatError
 
@@ -60,9 +60,6 @@ def _suffixes(path: Path) -> tuple[str, bool]:
     if compressed:
         suffixes = suffixes[:-1]
     return (suffixes[-1] if suffixes else ""), compressed
-
-
-Frame = tuple[float, int, bytes]
 
 
 def read_frames(path: str | Path, stats: LogStats) -> Iterator[Frame]:

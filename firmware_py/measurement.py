@@ -15,6 +15,8 @@ CLUTCH_OPEN = 0
 CLUTCH_SLIPPING = 1
 CLUTCH_LOCKED = 2
 CLUTCH_FAULT = 3
+#: Their names, indexed by code.
+CLUTCH_STATE_NAMES = ("OPEN", "SLIPPING", "LOCKED", "FAULT")
 
 #: Names of the quantities a signal mapping may supply, with their SI unit.
 QUANTITY_UNITS: dict[str, str] = {

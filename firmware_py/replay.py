@@ -10,9 +10,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from .candump import Frame
 from .config import Config
 from .errors import LogFormatError, TorquecompError
-from .logs import Frame, LogStats, read_frame_blocks
+from .logs import LogStats, read_frame_blocks
 from .loop import CompensatorLoop, replay_frames
 from .progress import Progress
 from .states import EstReason, EstState

@@ -25,17 +25,16 @@ class Compensator:
 
 def with_estimator_overrides(config: Config, law: str | None = None, c0: float | None = None) -> Config:
     """`config` with the law and/or the initial Ĉ replaced (command-line options); errors exit 2."""
-    changes: dict[str, object] = {}
-    if law is not None:
-        if law not in LAWS:
-            raise ConfigError("--law", "", repr(law), f"one of: {', '.join(sorted(LAWS))}")
-        changes["law"] = law
-    if c0 is not None:
-        changes["c0"] = c0
-    if not changes:
+    if law is None and c0 is None:
         return config
+    if law is not None and law not in LAWS:
+        raise ConfigError("--law", "", repr(law), f"one of: {', '.join(sorted(LAWS))}")
     try:
-        estimator = dataclasses.replace(config.estimator, **changes)
+        estimator = dataclasses.replace(
+            config.estimator,
+            law=law if law is not None else config.estimator.law,
+            c0=c0 if c0 is not None else config.estimator.c0,
+        )
     except ValueError as exc:
         raise ConfigError(
             "--c0" if c0 is not None else "--law", "", repr(c0 if c0 is not None else law), str(exc)

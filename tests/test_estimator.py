@@ -119,7 +119,6 @@ def test_c_hat_held_bit_for_bit_while_not_adapting(law: str) -> None:
         else:
             moved += est.c_hat != prev
         prev = est.c_hat
-        assert est.compensated_torque_nm == est.c_hat * m.engine_torque_nominal_nm
     assert moved > 100
 
 

@@ -26,7 +26,7 @@ from vcan_sim.frames import build_packers, load_database
 from vcan_sim.ideal import fill_measurement
 from vcan_sim.profiles import CProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
-from vcan_sim.stream import BusConfig, FrameStream
+from vcan_sim.stream import EcuBehaviour, FrameStream
 
 PAPER_CASES = ((0.77, 1.0), (1.0, 0.77), (1.2, 1.0))
 
@@ -70,7 +70,7 @@ def test_engine_never_locked_c_hat_stays_at_c0(scenario: str) -> None:
 
 
 def production_run(
-    c_true: float, c0: float, seed: int, law: str, bus: BusConfig | None = None, epoch_s: float = 0.0
+    c_true: float, c0: float, seed: int, law: str, bus: EcuBehaviour | None = None, epoch_s: float = 0.0
 ) -> tuple[float, float]:
     """vcan_sim's frames (default noise, ECU phases, jitter) through the codec and the real loop,
     timestamped from `epoch_s` (a log's wall-clock start: float resolution 0.2 µs at today's).
@@ -78,7 +78,7 @@ def production_run(
     Returns the final Ĉ and the law's own standard uncertainty of it (inf for the paper's law).
     """
     sim = build_simulation(ScenarioConfig("paper", c_true=CProfile(c_true, c_true, 60.0)))
-    stream = FrameStream(sim, build_packers(load_database()), bus or BusConfig(seed=seed))
+    stream = FrameStream(sim, build_packers(load_database()), bus or EcuBehaviour(seed=seed))
     config = with_estimator_overrides(load_config(default_config_path()), law, c0)
     comp = build_compensator(config, NullSink())
     replay_frames(comp.loop, ((epoch_s + t_us * 1e-6, cid, data) for t_us, cid, data in stream.frames(60.0)))
@@ -109,7 +109,7 @@ def test_production_tier_with_every_ecu_in_one_burst() -> None:
     falls next to the burst (the log's timestamps decide, to their float resolution, which frames
     come before it), so without aligning the samples by their receive times a step mixes fresh
     and 10 ms old values at random (this run ends 0.018 off without it)."""
-    bus = BusConfig(seed=1, jitter_s=0.0, burst_phase_s=0.005)
+    bus = EcuBehaviour(seed=1, jitter_s=0.0, burst_phase_s=0.005)
     default, sigma = production_run(1.0, 0.77, 1, DEFAULT_LAW, bus, float(DEFAULT_EPOCH_S))
     error = abs(default - 1.0)
     assert error <= 0.01

@@ -20,7 +20,7 @@ from vcan_sim.frames import build_packers, load_database
 from vcan_sim.ideal import TRUTH_COLUMNS
 from vcan_sim.live import LiveRunner
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
-from vcan_sim.stream import BusConfig
+from vcan_sim.stream import EcuBehaviour
 
 DB = load_database()
 
@@ -140,7 +140,9 @@ def test_live_runner_plays_in_real_time_and_logs_all_traffic() -> None:
     log = io.StringIO()
     try:
         sim = build_simulation(ScenarioConfig("paper", duration_s=1.0))
-        runner = LiveRunner(sim_bus, sim, build_packers(DB), BusConfig(seed=3), 1.0, threading.Event(), log)
+        runner = LiveRunner(
+            sim_bus, sim, build_packers(DB), EcuBehaviour(seed=3), 1.0, threading.Event(), log
+        )
         t0 = time.monotonic()
         stats = runner.run()
         wall = time.monotonic() - t0
@@ -166,7 +168,7 @@ def test_live_runner_stops_on_the_event() -> None:
     stop = threading.Event()
     try:
         sim = build_simulation(ScenarioConfig("paper"))
-        runner = LiveRunner(bus, sim, build_packers(DB), BusConfig(), 60.0, stop)
+        runner = LiveRunner(bus, sim, build_packers(DB), EcuBehaviour(), 60.0, stop)
         thread = threading.Thread(target=runner.run)
         t0 = time.monotonic()
         thread.start()

@@ -16,7 +16,7 @@ from vcan_sim.faults import BITS_PER_FRAME, Fault, FaultSpecError, parse_fault, 
 from vcan_sim.frames import ECU_SIGNALS, build_packers, load_database
 from vcan_sim.offline import run_offline
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
-from vcan_sim.stream import BusConfig, FrameStream
+from vcan_sim.stream import EcuBehaviour, FrameStream
 
 DB = load_database()
 PACKERS = build_packers(DB)
@@ -88,7 +88,7 @@ def test_grammar_rejects_with_one_line(spec: str) -> None:
 def faulty() -> dict[str, list[tuple[int, bytes]]]:
     """ECU frames by message name (time µs, payload) of a 15 s run with all the SPECS at once."""
     out = io.StringIO()
-    bus = BusConfig(seed=SEED, faults=parse_faults(SPECS, MESSAGES))
+    bus = EcuBehaviour(seed=SEED, faults=parse_faults(SPECS, MESSAGES))
     run_offline(build_simulation(ScenarioConfig("paper", duration_s=15.0)), PACKERS, bus, 15.0, out, None)
     frames: dict[str, list[tuple[int, bytes]]] = defaultdict(list)
     for line in out.getvalue().splitlines():
@@ -101,7 +101,7 @@ def faulty() -> dict[str, list[tuple[int, bytes]]]:
 def _phase_us(name: str) -> float:
     """Nominal bus time of the message's frames modulo its period (the same seed gives the same phases)."""
     stream = FrameStream(
-        build_simulation(ScenarioConfig("paper", duration_s=1.0)), PACKERS, BusConfig(seed=SEED)
+        build_simulation(ScenarioConfig("paper", duration_s=1.0)), PACKERS, EcuBehaviour(seed=SEED)
     )
     return stream.slots[name].phase_steps * 1000.0 + stream.slots[name].latency_s * 1e6
 
@@ -207,7 +207,7 @@ def test_length_and_silent(faulty: dict[str, list[tuple[int, bytes]]]) -> None:
 
 def test_flood_fills_the_bus_to_the_given_load() -> None:
     out = io.StringIO()
-    bus = BusConfig(seed=1, faults=parse_faults(["flood:0.6@1-2"], MESSAGES))
+    bus = EcuBehaviour(seed=1, faults=parse_faults(["flood:0.6@1-2"], MESSAGES))
     run_offline(build_simulation(ScenarioConfig("paper", duration_s=3.0)), PACKERS, bus, 3.0, out, None)
     ecu_ids = {p.frame_id for p in PACKERS.values()}
     dbc_ids = {m.frame_id for m in DB.messages}

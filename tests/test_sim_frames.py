@@ -20,7 +20,7 @@ from vcan_sim.frames import ECU_SIGNALS, build_packers, load_database
 from vcan_sim.offline import run_offline
 from vcan_sim.params import RPM_PER_RAD_S
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
-from vcan_sim.stream import SECOND_FRAME_GAP_S, BusConfig, FrameStream
+from vcan_sim.stream import SECOND_FRAME_GAP_S, EcuBehaviour, FrameStream
 
 DB = load_database()
 PACKERS = build_packers(DB)
@@ -29,7 +29,7 @@ KEEP = b"\xff" * 7 + b"\x00"
 EPOCH_US = DEFAULT_EPOCH_S * 1_000_000
 
 
-def _log(config: ScenarioConfig, bus: BusConfig) -> str:
+def _log(config: ScenarioConfig, bus: EcuBehaviour) -> str:
     out = io.StringIO()
     sim = build_simulation(config)
     run_offline(sim, PACKERS, bus, config.run_duration_s(), out, None)
@@ -42,7 +42,7 @@ def _frames(text: str) -> list[tuple[int, int, bytes]]:
 
 @pytest.fixture(scope="module")
 def paper_log() -> str:
-    return _log(ScenarioConfig("paper", duration_s=20.0), BusConfig(seed=7))
+    return _log(ScenarioConfig("paper", duration_s=20.0), EcuBehaviour(seed=7))
 
 
 def test_packing_matches_cantools() -> None:
@@ -114,9 +114,9 @@ def test_every_frame_has_a_valid_checksum_and_counter(paper_log: str) -> None:
 
 def test_same_seed_same_bytes_other_seed_other_bytes() -> None:
     config = ScenarioConfig("paper", duration_s=6.0)
-    a = _log(config, BusConfig(seed=11))
-    b = _log(config, BusConfig(seed=11))
-    c = _log(config, BusConfig(seed=12))
+    a = _log(config, EcuBehaviour(seed=11))
+    b = _log(config, EcuBehaviour(seed=11))
+    c = _log(config, EcuBehaviour(seed=12))
     assert a == b
     assert a != c
     # the seed moves the timing and the noise, not the physics: same frames, other stamps and LSBs
@@ -125,7 +125,7 @@ def test_same_seed_same_bytes_other_seed_other_bytes() -> None:
 
 def test_frame_timing_matches_the_dbc_cycle_times(paper_log: str) -> None:
     stream = FrameStream(
-        build_simulation(ScenarioConfig("paper", duration_s=1.0)), PACKERS, BusConfig(seed=7)
+        build_simulation(ScenarioConfig("paper", duration_s=1.0)), PACKERS, EcuBehaviour(seed=7)
     )
     by_id: dict[int, list[int]] = defaultdict(list)
     for t_us, cid, _ in _frames(paper_log):
@@ -150,7 +150,7 @@ def test_frame_timing_matches_the_dbc_cycle_times(paper_log: str) -> None:
 
 
 def test_zero_jitter_is_exactly_periodic() -> None:
-    text = _log(ScenarioConfig("paper", duration_s=2.0), BusConfig(seed=1, jitter_s=0.0))
+    text = _log(ScenarioConfig("paper", duration_s=2.0), EcuBehaviour(seed=1, jitter_s=0.0))
     by_id: dict[int, list[int]] = defaultdict(list)
     for t_us, cid, _ in _frames(text):
         by_id[cid].append(t_us)
@@ -171,18 +171,18 @@ def _wheel_speeds(text: str) -> list[tuple[float, ...]]:
 def test_sensor_noise_is_about_half_an_lsb_and_can_be_disabled() -> None:
     config = ScenarioConfig("ev-only", duration_s=10.0)
     lsb = 0.03125
-    noisy = _wheel_speeds(_log(config, BusConfig(seed=5)))
+    noisy = _wheel_speeds(_log(config, EcuBehaviour(seed=5)))
     diffs = [(fl - fr) / lsb for fl, fr, _, _ in noisy]
     # each wheel: N(0, (LSB/2)²) then rounding (LSB²/12): difference of two has σ ≈ 0.82 LSB
     assert 0.65 < statistics.pstdev(diffs) < 1.0
-    clean = _wheel_speeds(_log(config, BusConfig(seed=5, noise=0.0)))
+    clean = _wheel_speeds(_log(config, EcuBehaviour(seed=5, noise=0.0)))
     assert all(len(set(w)) == 1 for w in clean)
 
 
 def test_frames_carry_the_quantised_plant_values() -> None:
     """Without noise a frame holds the plant's value at its sample step, rounded to the DBC's LSB."""
     sim = build_simulation(ScenarioConfig("paper", duration_s=12.0))
-    stream = FrameStream(sim, PACKERS, BusConfig(seed=2, noise=0.0))
+    stream = FrameStream(sim, PACKERS, EcuBehaviour(seed=2, noise=0.0))
     plant = sim.plant
     seen: dict[str, list[tuple[float, ...]]] = defaultdict(list)
     for name, truth in (

@@ -7,8 +7,10 @@ from dataclasses import replace
 
 import pytest
 
+from firmware_py.measurement import CLUTCH_LOCKED as LOCKED
+from firmware_py.measurement import CLUTCH_SLIPPING as SLIPPING
 from vcan_sim.params import GRAVITY_M_S2, PlantParams, default_params
-from vcan_sim.plant import LOCKED, SLIPPING, Plant
+from vcan_sim.plant import Plant
 from vcan_sim.profiles import GradeProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
 

@@ -9,8 +9,9 @@ from dataclasses import dataclass, field
 
 import pytest
 
+from firmware_py.measurement import CLUTCH_LOCKED as LOCKED
+from firmware_py.measurement import CLUTCH_SLIPPING as SLIPPING
 from vcan_sim.params import RPM_PER_RAD_S
-from vcan_sim.plant import LOCKED, SLIPPING
 from vcan_sim.profiles import CProfile, parse_c_true, parse_grade
 from vcan_sim.scenarios import SCENARIOS, ScenarioConfig, build_simulation
 

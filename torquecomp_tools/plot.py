@@ -51,6 +51,7 @@ import numpy.typing as npt
 
 from firmware_py.commands import add_config_option, config_from
 from firmware_py.errors import CommandUnavailable, TorquecompError
+from firmware_py.measurement import CLUTCH_LOCKED, CLUTCH_SLIPPING, CLUTCH_STATE_NAMES
 from firmware_py.states import EstReason, EstState
 
 if TYPE_CHECKING:
@@ -74,8 +75,6 @@ TRUTH_REQUIRED = ("t_s", "engine_torque_net_true_nm", "c_true_1")
 TRUTH_OPTIONAL = ("gear_ratio_1",)
 
 #: Engine-clutch state codes (HCU_1.EngClutchState).
-CLUTCH_OPEN, CLUTCH_SLIPPING, CLUTCH_LOCKED, CLUTCH_FAULT = 0, 1, 2, 3
-CLUTCH_NAMES = ("OPEN", "SLIPPING", "LOCKED", "FAULT")
 
 FIGURES = (
     ("fig2_speeds", "Fig. 2"),
@@ -544,7 +543,7 @@ class Painter:
         ax.set_title("Enlarged rotational speeds at the first engine-clutch engagement (paper Fig. 4)")
         self.legend(ax, shaded)
         axc.step(ts, clutch[sel], where="post", color="k", linewidth=1.0)
-        axc.set_yticks(range(4), CLUTCH_NAMES, fontsize="small")
+        axc.set_yticks(range(4), CLUTCH_STATE_NAMES, fontsize="small")
         axc.set_ylim(-0.4, 3.4)
         axc.set_ylabel("engine clutch")
         self.time_axis(axc, lim)

@@ -23,7 +23,7 @@ from vcan_sim.offline import run_offline
 from vcan_sim.profiles import parse_c_true, parse_grade
 from vcan_sim.scenarios import SCENARIOS, ScenarioConfig, build_simulation, default_duration_s
 from vcan_sim.simulation import Simulation
-from vcan_sim.stream import BusConfig
+from vcan_sim.stream import EcuBehaviour
 
 PROG = "vcan-sim"
 
@@ -100,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, BusConfig, float]:
+def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, float]:
     if args.scenario not in SCENARIOS:
         _fail(f"unknown scenario {args.scenario!r} (choose from {', '.join(SCENARIOS)})")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
@@ -133,7 +133,7 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, BusConfig, float]
         _fail("nothing to do: give --log and/or --truth (offline) or --interface (live)")
     scenario = ScenarioConfig(args.scenario, duration, c_profile, grade, args.payload_kg, eta)
     burst = None if args.burst_ms is None else args.burst_ms / 1000.0
-    bus = BusConfig(args.seed, args.noise, args.jitter_ms / 1000.0, faults, burst)
+    bus = EcuBehaviour(args.seed, args.noise, args.jitter_ms / 1000.0, faults, burst)
     return scenario, bus, duration
 
 
@@ -168,7 +168,7 @@ def _offline(
     args: argparse.Namespace,
     sim: Simulation,
     packers: dict[str, FramePacker],
-    bus_config: BusConfig,
+    bus_config: EcuBehaviour,
     duration: float,
     log: TextIO | None,
     truth: TextIO | None,
@@ -185,7 +185,7 @@ def _live(
     args: argparse.Namespace,
     sim: Simulation,
     packers: dict[str, FramePacker],
-    bus_config: BusConfig,
+    bus_config: EcuBehaviour,
     duration: float,
     log: TextIO | None,
     truth: TextIO | None,

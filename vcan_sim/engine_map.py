@@ -34,11 +34,6 @@ def friction_nm(p: EngineParams, speed_rad_s: float) -> float:
     return t
 
 
-def nominal_net_nm(p: EngineParams, demand: float, speed_rad_s: float, isg_nm: float) -> float:
-    """The map value T'_e_net = T_ind + T_ISG - T_fric, N·m (eq. 4)."""
-    return indicated_nm(p, demand, speed_rad_s) + isg_nm - friction_nm(p, speed_rad_s)
-
-
 def demand_for_net_nm(p: EngineParams, net_nm: float, speed_rad_s: float, isg_nm: float) -> float:
     """The demand (0..1) at which the map gives `net_nm` at `speed_rad_s`, saturated to [0, 1]."""
     full = full_load_indicated_nm(p, speed_rad_s)

@@ -20,7 +20,7 @@ from vcan_sim.candump import DEFAULT_EPOCH_S, format_line
 from vcan_sim.frames import FramePacker
 from vcan_sim.ideal import TRUTH_COLUMNS, truth_row
 from vcan_sim.simulation import Simulation
-from vcan_sim.stream import BusConfig, FrameStream
+from vcan_sim.stream import EcuBehaviour, FrameStream
 
 #: Longest single wait on the bus, s (bounds the reaction time to the stop event).
 MAX_WAIT_S = 0.02
@@ -61,7 +61,7 @@ class LiveRunner:
         bus: Any,
         sim: Simulation,
         packers: dict[str, FramePacker],
-        config: BusConfig,
+        config: EcuBehaviour,
         duration_s: float,
         stop: threading.Event,
         log: TextIO | None = None,

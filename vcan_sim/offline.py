@@ -10,7 +10,7 @@ from vcan_sim.candump import DEFAULT_EPOCH_S, line_formatter
 from vcan_sim.frames import FramePacker
 from vcan_sim.ideal import TRUTH_COLUMNS, truth_row
 from vcan_sim.simulation import Simulation
-from vcan_sim.stream import BusConfig, FrameStream
+from vcan_sim.stream import EcuBehaviour, FrameStream
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,7 +30,7 @@ class RunStats:
 def run_offline(
     sim: Simulation,
     packers: dict[str, FramePacker],
-    bus: BusConfig,
+    bus: EcuBehaviour,
     duration_s: float,
     log: TextIO | None,
     truth: TextIO | None,

@@ -33,13 +33,9 @@ from __future__ import annotations
 
 import math
 
+from firmware_py.measurement import CLUTCH_LOCKED, CLUTCH_OPEN, CLUTCH_SLIPPING
 from vcan_sim import engine_map
 from vcan_sim.params import GRAVITY_M_S2, PlantParams
-
-# True engine-clutch / gearbox-clutch state, as in the DBC enumeration HCU_1.EngClutchState.
-OPEN = 0
-SLIPPING = 1
-LOCKED = 2
 
 
 class Plant:
@@ -214,14 +210,22 @@ class Plant:
     def engine_clutch_state(self) -> int:
         """True engine-clutch state: LOCKED, SLIPPING (capacity above the lock minimum) or OPEN."""
         if self.engine_clutch_locked:
-            return LOCKED
-        return SLIPPING if self.engine_clutch_capacity_nm >= self.params.lock_capacity_min_nm else OPEN
+            return CLUTCH_LOCKED
+        return (
+            CLUTCH_SLIPPING
+            if self.engine_clutch_capacity_nm >= self.params.lock_capacity_min_nm
+            else CLUTCH_OPEN
+        )
 
     def gearbox_clutch_state(self) -> int:
         """True gearbox-clutch state: LOCKED, SLIPPING or OPEN."""
         if self.gearbox_clutch_locked:
-            return LOCKED
-        return SLIPPING if self.gearbox_clutch_capacity_nm >= self.params.lock_capacity_min_nm else OPEN
+            return CLUTCH_LOCKED
+        return (
+            CLUTCH_SLIPPING
+            if self.gearbox_clutch_capacity_nm >= self.params.lock_capacity_min_nm
+            else CLUTCH_OPEN
+        )
 
     def vehicle_speed_m_s(self) -> float:
         """Vehicle speed r·ω_w, m/s."""

@@ -30,7 +30,7 @@ from vcan_sim.params import RPM_PER_RAD_S
 from vcan_sim.simulation import Simulation
 
 #: A frame on the bus: (time from the start of the run in µs, arbitration id, payload).
-Frame = tuple[int, int, bytes]
+SimFrame = tuple[int, int, bytes]
 
 SECOND_FRAME_GAP_S = 0.00013
 LATENCY_SPREAD_S = 0.0005
@@ -38,7 +38,7 @@ MS_TO_KMH = 3.6
 
 
 @dataclass(frozen=True, slots=True)
-class BusConfig:
+class EcuBehaviour:
     """How the ECUs behave on the bus.
 
     Attributes:
@@ -101,7 +101,7 @@ class _Slot:
 class FrameStream:
     """Generates the ECU frames of a Simulation, in timestamp order, with faults applied."""
 
-    def __init__(self, sim: Simulation, packers: dict[str, FramePacker], config: BusConfig) -> None:
+    def __init__(self, sim: Simulation, packers: dict[str, FramePacker], config: EcuBehaviour) -> None:
         self.sim = sim
         self.config = config
         self.packers = packers
@@ -290,7 +290,7 @@ class FrameStream:
 
     def frames(
         self, duration_s: float, on_tick: Callable[[Simulation], None] | None = None
-    ) -> Iterator[Frame]:
+    ) -> Iterator[SimFrame]:
         """Run the simulation to `duration_s` (s), yielding every frame in timestamp order.
 
         `on_tick` is called at every control instant (t = k × control period) with the state there.

@@ -19,10 +19,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from firmware_py.measurement import CLUTCH_LOCKED, CLUTCH_OPEN, CLUTCH_SLIPPING
 from vcan_sim import ecus, engine_map
 from vcan_sim.driver import SpeedDriver
 from vcan_sim.params import RPM_PER_RAD_S
-from vcan_sim.plant import LOCKED, OPEN, SLIPPING, Plant
+from vcan_sim.plant import Plant
 
 # Sequencer phases.
 SEQ_OFF = 0
@@ -198,7 +199,7 @@ class HybridSupervisor:
         self.reference = reference
         self.driver = SpeedDriver(plant)
         self.sequencer = EngineClutchSequencer(plant, ems)
-        self.clutch_state_reported = OPEN
+        self.clutch_state_reported = CLUTCH_OPEN
         self.hybrid_mode = MODE_EV
         self.clutch_capacity_cmd_nm = 0.0
         self._locked_time_s = 0.0
@@ -213,13 +214,13 @@ class HybridSupervisor:
             self._locked_time_s = 0.0
         locked = self._locked_time_s >= self.LOCK_DEBOUNCE_S
         if locked:
-            self.clutch_state_reported = LOCKED
+            self.clutch_state_reported = CLUTCH_LOCKED
         elif (
             plant.engine_clutch_locked or plant.engine_clutch_capacity_nm >= plant.params.lock_capacity_min_nm
         ):
-            self.clutch_state_reported = SLIPPING
+            self.clutch_state_reported = CLUTCH_SLIPPING
         else:
-            self.clutch_state_reported = OPEN
+            self.clutch_state_reported = CLUTCH_OPEN
         return locked
 
     def _engine_reported_nm(self) -> float:

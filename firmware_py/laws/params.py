@@ -242,5 +242,7 @@ class FilteredRlsParams:
             raise ValueError("mesh_efficiencies: each must lie in [0.5, 1]")
 
 
+#: A law's own parameters: one of the dataclasses of `LAW_PARAMS`.
+LawParams = PaperParams | FilteredRlsParams
 #: Law name -> its parameter dataclass (the loader's ``[estimator.<name>]`` tables).
-LAW_PARAMS: dict[str, type] = {PAPER_LAW: PaperParams, DEFAULT_LAW: FilteredRlsParams}
+LAW_PARAMS: dict[str, type[LawParams]] = {PAPER_LAW: PaperParams, DEFAULT_LAW: FilteredRlsParams}

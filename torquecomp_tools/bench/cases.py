@@ -26,7 +26,7 @@ from vcan_sim.frames import build_packers, load_database
 from vcan_sim.ideal import fill_measurement
 from vcan_sim.profiles import CProfile, GradeProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
-from vcan_sim.stream import BusConfig, FrameStream
+from vcan_sim.stream import EcuBehaviour, FrameStream
 
 _NAMES = tuple(QUANTITY_UNITS)
 TICK_S = 0.01
@@ -74,7 +74,7 @@ def simulate(case: Case) -> SimRun:
     c_profile = CProfile(case.c_true, c_end, total)
     scenario = dataclasses.replace(scenario, duration_s=total, c_true=c_profile)
     sim = build_simulation(scenario)
-    stream = FrameStream(sim, build_packers(load_database()), BusConfig(seed=case.seed))
+    stream = FrameStream(sim, build_packers(load_database()), EcuBehaviour(seed=case.seed))
     m = Measurement()
     run = SimRun(case, [], [])
 

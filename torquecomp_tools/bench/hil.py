@@ -7,7 +7,7 @@
 Measured, with the daemon's monotonic clock:
 - latency: for each period in which ECU frames arrived, from the receipt of the last of them
   (its receive time as the loop uses it: the interface's own stamp, on the virtual bus the
-  send; `BusConfig.frame_timestamps`) to the end of the step that sent the Ĉ frame (TQC_1);
+  send; `EcuBehaviour.frame_timestamps`) to the end of the step that sent the Ĉ frame (TQC_1);
 - jitter: how late each step woke up against its absolute 10 ms grid;
 - overruns: periods the loop missed; dropped mapped frames: ECU frames the simulator sent on
   mapped identifiers minus the frames that reached the codec;
@@ -42,7 +42,7 @@ from vcan_sim.frames import build_packers, load_database
 from vcan_sim.live import LiveRunner
 from vcan_sim.profiles import CProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation, default_duration_s
-from vcan_sim.stream import BusConfig
+from vcan_sim.stream import EcuBehaviour
 
 from . import stalls
 from .machine import CpuSteal, machine_info, save_result, share_text
@@ -171,7 +171,7 @@ def run_hil(
                 bus,
                 sim,
                 build_packers(load_database()),
-                BusConfig(seed=seed, faults=tuple(parse_faults(faults, tuple(ECU_SIGNALS)))),
+                EcuBehaviour(seed=seed, faults=tuple(parse_faults(faults, tuple(ECU_SIGNALS)))),
                 duration,
                 stop,
                 truth=truth,
