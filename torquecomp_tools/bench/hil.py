@@ -7,7 +7,7 @@
 Measured, with the daemon's monotonic clock:
 - latency: for each period in which ECU frames arrived, from the receipt of the last of them
   (its receive time as the loop uses it: the interface's own stamp, on the virtual bus the
-  send; `EcuBehaviour.frame_timestamps`) to the end of the step that sent the Ĉ frame (TQC_1);
+  send; `firmware_py.config.BusConfig.frame_timestamps`) to the end of the step that sent the Ĉ frame (TQC_1);
 - jitter: how late each step woke up against its absolute 10 ms grid;
 - overruns: periods the loop missed; dropped mapped frames: ECU frames the simulator sent on
   mapped identifiers minus the frames that reached the codec;
