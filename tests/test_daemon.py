@@ -321,7 +321,7 @@ def test_only_the_loop_thread_runs_at_the_real_time_priority(tmp_path) -> None:
 
 
 def test_refused_real_time_priority_is_a_warning_and_the_loop_runs_on(tmp_path, caplog, monkeypatch) -> None:
-    from firmware_py import daemon as daemon_module
+    from firmware_py import realtime as daemon_module
 
     def refuse(*_args: object) -> None:
         raise PermissionError(1, "Operation not permitted")
@@ -336,7 +336,7 @@ def test_refused_real_time_priority_is_a_warning_and_the_loop_runs_on(tmp_path, 
 
 
 def test_realtime_priority_zero_leaves_scheduling_alone(monkeypatch) -> None:
-    from firmware_py import daemon as daemon_module
+    from firmware_py import realtime as daemon_module
 
     calls: list[object] = []
     monkeypatch.setattr(daemon_module.os, "sched_setscheduler", lambda *a: calls.append(a))
@@ -346,7 +346,7 @@ def test_realtime_priority_zero_leaves_scheduling_alone(monkeypatch) -> None:
 
 
 def test_reload_changes_the_loop_threads_priority(tmp_path, monkeypatch) -> None:
-    from firmware_py import daemon as daemon_module
+    from firmware_py import realtime as daemon_module
 
     calls: list[tuple[int, int]] = []
     refuse = {"above": 99}
@@ -394,8 +394,8 @@ def test_reload_changes_the_loop_threads_priority(tmp_path, monkeypatch) -> None
 def test_receive_time_is_the_frames_own_stamp_on_the_monotonic_clock(
     tmp_path, interface, enabled, stamp_ago_s, want_ago_s, fallback
 ) -> None:
+    from firmware_py.buslink import BusLink
     from firmware_py.config import replace_bus
-    from firmware_py.daemon import BusLink
 
     config = load_config(daemon_config(tmp_path, f"tc-{os.getpid()}-stamp"))
     bus = dataclasses.replace(replace_bus(config, interface=interface).bus, frame_timestamps=enabled)
@@ -410,7 +410,7 @@ def test_reader_queues_frames_at_their_own_stamps(tmp_path) -> None:
     """End to end on python-can's virtual bus: the sender's stamps, not the reader's wake-ups."""
     channel = f"tc-{os.getpid()}-stamps"
     config = load_config(daemon_config(tmp_path, channel))
-    from firmware_py.daemon import BusLink
+    from firmware_py.buslink import BusLink
 
     ecu = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     link = BusLink(config, (256,))

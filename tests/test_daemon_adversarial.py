@@ -13,8 +13,7 @@ import time
 
 import pytest
 
-from firmware_py import daemon as daemon_module
-from firmware_py import persistence
+from firmware_py import persistence, statesaver
 from firmware_py.config import load_config
 from firmware_py.daemon import Daemon
 from firmware_py.errors import ConfigError
@@ -211,7 +210,7 @@ def test_final_save_that_fails_is_not_logged_as_saved(tmp_path, caplog, monkeypa
     def full(path: object, law: str, values: object) -> None:
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(daemon_module, "save_state", full)
+    monkeypatch.setattr(statesaver, "save_state", full)
     caplog.set_level("INFO", logger="torquecomp")
     daemon = Daemon(config, bus=FlakyBus())
     daemon.run(duration_s=0.1)
