@@ -72,7 +72,7 @@ install:
 	    install -m 0644 systemd/vcan-sim.service $(DESTDIR)$(UNITDIR)/; fi
 	install -m 0644 dbc/torquecomp_p2.dbc $(DESTDIR)$(CONFDIR)/
 	test -e $(DESTDIR)$(CONFDIR)/torquecomp.toml || \
-	    install -m 0644 systemd/torquecomp.toml $(DESTDIR)$(CONFDIR)/torquecomp.toml
+	    install -m 0644 dbc/torquecomp.toml $(DESTDIR)$(CONFDIR)/torquecomp.toml
 	if [ -z "$(DESTDIR)" ] && [ -d /run/systemd/system ]; then systemctl daemon-reload; fi
 
 clean:
