@@ -1,4 +1,5 @@
-"""The adaptive laws and their parameters: registry, validation, the paper's equations, the kernels."""
+"""The adaptive laws and their parameters: registry, validation, the paper's equations, the default law's
+per-step behaviour (its filter design: tests/test_filter_design.py)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,6 @@ from firmware_py.laws import (
     PaperParams,
     make_law,
 )
-from firmware_py.laws.filtered_rls import kernel_coefficients
 from firmware_py.measurement import CLUTCH_LOCKED, Measurement
 from firmware_py.vehicle import VehicleParams
 
@@ -84,26 +84,6 @@ def test_law_checks_against_the_vehicle() -> None:
         FilteredRlsLaw(VEHICLE, FilteredRlsParams(clutch_side_engine_inertia_kg_m2=1.0))
     with pytest.raises(ValueError, match="mesh_efficiencies"):
         FilteredRlsLaw(VEHICLE, FilteredRlsParams(mesh_efficiencies=(0.98, 0.98)))
-
-
-@pytest.mark.parametrize(("n", "q"), [(7, 0), (7, 1), (7, 2), (7, 3), (9, 2)])
-def test_kernel_coefficients_are_the_derivatives(n: int, q: int) -> None:
-    """Σ c⁽ᵠ⁾_m b_m is the q-th derivative of ψ = a b_(n-1) (divided by a^(q+1)); checked numerically."""
-    a = 7.0
-
-    def kernel(tau: float, coefficients: list[float]) -> float:
-        return sum(
-            c * (a * tau) ** m / math.factorial(m) * math.exp(-a * tau) for m, c in enumerate(coefficients)
-        )
-
-    lower = kernel_coefficients(n, q)
-    higher = kernel_coefficients(n, q + 1)
-    h = 1e-5
-    for tau in (0.05, 0.3, 0.9, 1.7):
-        numeric = (kernel(tau + h, lower) - kernel(tau - h, lower)) / (2 * h) * a**q
-        assert numeric == pytest.approx(kernel(tau, higher) * a ** (q + 1), rel=1e-6, abs=1e-9)
-    # the kernels used vanish at τ = 0 (no weight on the newest sample's trapezoid end)
-    assert kernel_coefficients(n, q)[0] == 0.0
 
 
 def locked_measurement(x: float, tm: float, wm: float, ww: float) -> Measurement:
@@ -190,23 +170,6 @@ def test_reset_validates_c0(name: str) -> None:
     for bad in (0.1, 3.0, math.nan):
         with pytest.raises(ValueError, match="c0"):
             law.reset(bad)
-
-
-def test_lead_kernel_is_the_kernel_evaluated_later() -> None:
-    # Σ out_j b_j(τ) must equal scale · Σ c_m b_m(τ + d), b_m(τ) = τᵐ/m! e^(-τ) (a = 1)
-    from array import array
-
-    from firmware_py.laws.filtered_rls import _lead_kernel
-
-    def b(m: int, tau: float) -> float:
-        return tau**m / math.factorial(m) * math.exp(-tau)
-
-    c = [0.3, -1.2, 0.0, 2.5, -0.7, 1.1, 0.4]
-    out = array("d", [0.0] * len(c))
-    _lead_kernel(out, c, 0.35, 2.0)
-    for tau in (0.0, 0.1, 0.9, 3.0, 7.5):
-        shifted = 2.0 * sum(cm * b(m, tau + 0.35) for m, cm in enumerate(c))
-        assert sum(o * b(j, tau) for j, o in enumerate(out)) == pytest.approx(shifted, rel=1e-12, abs=1e-15)
 
 
 def test_timing_prior_follows_the_frames_receive_times() -> None:

@@ -16,8 +16,10 @@ integrated::
 Each filtered value is the integral of a signal against a sampled kernel ψ⁽ᵠ⁾(τ), a combination of
 bₘ(τ) = (aτ)ᵐ/m! e^(-aτ): the trapezoid rule applied to smooth kernels that vanish with several
 derivatives at τ = 0, so no differentiation lag and no integration drift. The sums Σⱼ bₘ(t - tⱼ) uⱼ
-are computed exactly by a cascade of n identical first-order sections per signal, whose impulse
-responses span the same functions (`cascade_coefficients` gives the change of basis).
+are computed exactly by a cascade of n identical first-order sections per signal (a bank), whose
+outputs the kernels weight. The coefficients, the kernels' energies and the transient shapes come
+from `firmware_py.laws.filter_design` (`design_bank`), once per sampling period; this module holds
+the law's per-step code.
 
 δ ζ is the error a relative delay δ between the motor ECU's frame and the wheel speeds (different
 ECUs, different sampling instants) puts into the equation: ζ = (k_o/i_t²) sᵖF[ω_t] through the
@@ -46,13 +48,11 @@ from __future__ import annotations
 import math
 from array import array
 from collections.abc import Sequence
-from fractions import Fraction
-
-import numpy as np
 
 from ..measurement import Measurement
 from ..vehicle import VehicleParams
 from .base import Law, WheelSelection, check_dt
+from .filter_design import design_bank
 from .params import DEFAULT_LAW, EstimatorParams, FilteredRlsParams
 
 #: While held, C's random walk is booked in lumps of this much time (s); at an update, all of it.
@@ -75,72 +75,6 @@ _TIMING_TIME_S = 2.0
 _MAX_TIMING_S = 0.05
 
 
-def kernel_coefficients(n: int, q: int) -> list[float]:
-    """c with ψ⁽ᵠ⁾ = a^(q+1) Σₘ cₘ bₘ for ψ = a b_(n-1), the impulse response of aⁿ/(s+a)ⁿ."""
-    c = [0.0] * n
-    c[n - 1] = 1.0
-    for _ in range(q):
-        d = [0.0] * n
-        for m in range(n):
-            d[m] -= c[m]
-            if m >= 1:
-                d[m - 1] += c[m]
-        c = d
-    return c
-
-
-def _pascal_inverse(n: int) -> list[list[Fraction]]:
-    """Inverse of P[k][j] = C(k+j, j), k, j < n (exact): rows give kᵐ in the basis C(k+j, j)."""
-    a = [
-        [Fraction(math.comb(k + j, j)) for j in range(n)] + [Fraction(int(i == k)) for i in range(n)]
-        for k in range(n)
-    ]
-    for col in range(n):
-        pivot = next(r for r in range(col, n) if a[r][col] != 0)
-        a[col], a[pivot] = a[pivot], a[col]
-        lead = a[col][col]
-        a[col] = [v / lead for v in a[col]]
-        for r in range(n):
-            if r != col and a[r][col] != 0:
-                f = a[r][col]
-                a[r] = [v - f * w for v, w in zip(a[r], a[col], strict=True)]
-    return [row[n:] for row in a]
-
-
-def cascade_coefficients(c: Sequence[float], x: float) -> list[float]:
-    """Coefficients d with Σₘ cₘ bₘ(kT) = Σⱼ dⱼ hⱼ(k) for all k ≥ 0, where hⱼ is the impulse response
-    of j+1 identical sections y <- r y + (1-r) u, hⱼ(k) = (1-r)^(j+1) C(k+j, j) rᵏ, r = e^(-x), x = aT.
-    """
-    n = len(c)
-    inv = _pascal_inverse(n)
-    g = -math.expm1(-x)
-    # kᵐ = Σ_j A[m][j] C(k+j, j) with A = (P⁻¹ applied to the vectors k ↦ kᵐ at k = 0..n-1)
-    powers = [[Fraction(k**m) for k in range(n)] for m in range(n)]
-    d = [0.0] * n
-    for m in range(n):
-        if c[m] == 0.0:
-            continue
-        scale = c[m] * x**m / math.factorial(m)
-        for j in range(n):
-            a_mj = sum((inv[j][k] * powers[m][k] for k in range(n)), Fraction(0))
-            if a_mj:
-                d[j] += scale * float(a_mj) / g ** (j + 1)
-    return d
-
-
-def _lead_kernel(out: array[float], c: Sequence[float], ad: float, scale: float) -> None:
-    """`out` = scale · Σₘ cₘ bₘ(τ + d) in the basis bₘ(τ), ad = a·d (the kernel advanced by d)."""
-    n = len(c)
-    for j in range(n):
-        acc = 0.0
-        term = 1.0
-        for m in range(j, n):
-            if m > j:
-                term *= ad / (m - j)
-            acc += c[m] * term
-        out[j] = scale * math.exp(-ad) * acc
-
-
 class FilteredRlsLaw(Law):
     """See the module docstring.
 
@@ -156,22 +90,17 @@ class FilteredRlsLaw(Law):
 
     __slots__ = (
         "_cl",
-        "_cl2",
         "_cth",
-        "_cx",
         "_cxm",
         "_cxt",
         "_czm",
         "_czw",
         "_d_meas",
+        "_design",
         "_dl_prev",
         "_drift_pending_s",
         "_dt",
         "_dt_checked",
-        "_e_k",
-        "_e_kc",
-        "_e_l",
-        "_e_x",
         "_exc_alpha",
         "_exc_power",
         "_forget_rate",
@@ -225,7 +154,6 @@ class FilteredRlsLaw(Law):
         "_settle_steps",
         "_shape1",
         "_shape2",
-        "_sk_cqm",
         "_steps",
         "_stretch_valid",
         "_timing",
@@ -264,15 +192,10 @@ class FilteredRlsLaw(Law):
         n = p.filter_order
         self._n = n
         self._s = array("d", bytes(8 * n * _BANKS))
-        self._cx = array("d", bytes(8 * n))
-        self._cxt = array("d", bytes(8 * n))
-        self._cxm = array("d", bytes(8 * n))
+        # per-stretch output coefficients (the gear's stiffness and inertia in them)
         self._cth = array("d", bytes(8 * n))
-        self._cl = array("d", bytes(8 * n))
-        self._cl2 = array("d", bytes(8 * n))
         self._czw = array("d", bytes(8 * n))
         self._czm = array("d", bytes(8 * n))
-        self._sk_cqm = array("d", bytes(8 * n))
         self._timing = p.timing_term
         self._q_drift = p.drift_per_sqrt_s * p.drift_per_sqrt_s
         self._drift_pending_s = 0.0
@@ -299,77 +222,23 @@ class FilteredRlsLaw(Law):
     # --- set-up (not on the per-step path) -------------------------------------------------------
 
     def _setup_period(self, dt_s: float) -> None:
-        """Recursion and output coefficients, kernel energies and reference levels for period `dt_s`."""
+        """The bank's design for period `dt_s` (`design_bank`), what the step reads of it in slots of
+        its own, the reference levels and the period's rates."""
         p = self.params
-        n = self._n
-        a = 2.0 * math.pi * p.bandwidth_hz
-        x = a * dt_s
-        self._pole = math.exp(-x)
-        self._gain = -math.expm1(-x)
-        q = p.derivative_order
-        cq = kernel_coefficients(n, q)
-        cq1 = kernel_coefficients(n, q + 1)
-        cqm = kernel_coefficients(n, q - 1)
-        cq2 = kernel_coefficients(n, q + 2)
-        sx = dt_s * a ** (q + 1)
-        sl = dt_s * a ** (q + 2)
-        sl2 = dt_s * a ** (q + 3)
-        sk = dt_s * a**q
-        for m in range(n):
-            self._cx[m] = sx * cq[m]
-            self._cl[m] = sl * cq1[m]
-            self._cl2[m] = sl2 * cq2[m]
-            self._sk_cqm[m] = sk * cqm[m]
-        # the torques' kernels evaluated at τ + lead: b_m(τ + d) = e^(-ad) Σ_i (ad)^i/i! b_(m-i)(τ)
-        _lead_kernel(self._cxt, cq, a * p.torque_lead_s, sx)
-        _lead_kernel(self._cxm, cq, a * p.motor_torque_lead_s, sx)
-        # the banks are cascades of identical first-order sections: output coefficients in that basis
-        for vec in (self._cx, self._cl, self._cl2, self._sk_cqm, self._cxt, self._cxm):
-            d = cascade_coefficients(list(vec), x)
-            for j in range(n):
-                vec[j] = d[j]
-        # energies Σ_k h_k² of the sampled kernels (white-noise gains) and the correlation length
-        # of the estimate's noise, 1 + 2 Σ_l ρ_k(l) ρ_x(l) (noise kernel against regressor kernel)
-        steps = int((n + 40.0) / x) + 1
-        kk = np.arange(steps, dtype=float) * x
-        basis = np.empty((steps, n))
-        power = np.ones(steps)
-        for m in range(n):
-            if m:
-                power = power * kk / m
-            basis[:, m] = power * np.exp(-kk)
-        hx = basis @ np.asarray(cq) * sx
-        hl = basis @ np.asarray(cq1) * sl
-        hk = basis @ np.asarray(cqm) * sk
-        self._e_x = float(hx @ hx)
-        self._e_l = float(hl @ hl)
-        self._e_k = float(hk @ hk)
-        self._e_kc = float(hk @ hx)
-        size = 1 << (2 * steps - 1).bit_length()
-        fk = np.fft.rfft(hk, size)
-        fx = np.fft.rfft(hx, size)
-        rho_k = np.fft.irfft(fk * np.conj(fk), size)[:steps] / self._e_k
-        rho_x = np.fft.irfft(fx * np.conj(fx), size)[:steps] / self._e_x
-        self._n_corr = float(max(1.0, 1.0 + 2.0 * float(rho_k[1:] @ rho_x[1:])))
-        # the transient shapes (filtered unit step from a stretch's first sample, half weight
-        # there), exactly as the banks would compute them; beyond the table they are below 1e-13
-        # of their peak and taken as zero
-        s5 = [0.5 * self._gain ** (j + 1) for j in range(n)]
-        shape1 = array("d", bytes(8 * steps))
-        shape2 = array("d", bytes(8 * steps))
-        for k in range(steps):
-            u = 1.0
-            for j in range(n):
-                u = self._pole * s5[j] + self._gain * u
-                s5[j] = u
-            shape1[k] = sum(self._cx[i] * s5[i] for i in range(n))
-            shape2[k] = sum(self._cl[i] * s5[i] for i in range(n))
-        self._shape1 = shape1
-        self._shape2 = shape2
+        d = design_bank(
+            p.bandwidth_hz, self._n, p.derivative_order, dt_s, p.torque_lead_s, p.motor_torque_lead_s
+        )
+        self._design = d
+        self._pole = d.pole
+        self._gain = d.gain
+        self._cxt = d.coef_p_torque
+        self._cxm = d.coef_p_motor
+        self._cl = d.coef_pp1
+        self._shape1 = d.step_p
+        self._shape2 = d.step_pp1
+        self._n_corr = d.correlation_length
         # reference excitation: a sine of excitation_ref_nm at the band's centre
-        wc = a * math.sqrt(q / (n - q))
-        gain = wc**q * (a * a / (wc * wc + a * a)) ** (0.5 * n)
-        self._phi_ref = gain * p.excitation_ref_nm / math.sqrt(2.0)
+        self._phi_ref = d.centre_gain * p.excitation_ref_nm / math.sqrt(2.0)
         self._exc_alpha = dt_s / (p.excitation_time_s + dt_s)
         self._res_alpha = dt_s / (p.residual_time_s + dt_s)
         self._min_steps = int(p.min_stretch_s / dt_s + 0.5)
@@ -395,8 +264,10 @@ class FilteredRlsLaw(Law):
         co = v.output_shaft_damping_nm_s_per_rad / it
         j_in = self._input_inertia(it)
         sig_l2 = (self._j_engine * p.speed_noise_rad_s) ** 2 + j_in * j_in * sig_t2
-        sig_th_out = sig_th2 * (ko * ko * self._e_k + 2.0 * ko * co * self._e_kc + co * co * self._e_x)
-        return sig_th_out + p.torque_noise_nm**2 * self._e_x + sig_l2 * self._e_l
+        d = self._design
+        e_x = d.energy_p
+        sig_th_out = sig_th2 * (ko * ko * d.energy_pm1 + 2.0 * ko * co * d.energy_pm1_p + co * co * e_x)
+        return sig_th_out + p.torque_noise_nm**2 * e_x + sig_l2 * d.energy_pp1
 
     def _input_inertia(self, it: float) -> float:
         """Inertia turning at ω_t when locked: disc side of J_e, J_m and the gear set referred in, kg·m²."""
@@ -422,8 +293,11 @@ class FilteredRlsLaw(Law):
             s[i] = 0.0
         ko = v.output_shaft_stiffness_nm_per_rad / it
         co = v.output_shaft_damping_nm_s_per_rad / it
+        d = self._design
+        cx = d.coef_p
+        cpm1 = d.coef_pm1
         for i in range(n):
-            self._cth[i] = ko * self._sk_cqm[i] + co * self._cx[i]
+            self._cth[i] = ko * cpm1[i] + co * cx[i]
         eta = p.mesh_efficiencies[gear - 1] if p.mesh_efficiencies else 1.0
         self._k_pos = 2.0 - eta
         self._k_neg = eta
@@ -433,9 +307,11 @@ class FilteredRlsLaw(Law):
         # (motor frame) the momentum and motor-torque terms
         kz = v.output_shaft_stiffness_nm_per_rad / (it * it) if self._timing else 0.0
         km = 1.0 if self._timing and p.timing_covers_motor_frame else 0.0
+        cl2 = d.coef_pp2
+        cl = d.coef_pp1
         for i in range(n):
-            self._czw[i] = kz * self._cx[i] + km * self._j_input * self._cl2[i]
-            self._czm[i] = -km * self._cl[i]
+            self._czw[i] = kz * cx[i] + km * self._j_input * cl2[i]
+            self._czm[i] = -km * cl[i]
         self._w = 1.0 / self._noise_variance(it)
         self._x0 = m.engine_torque_nominal_nm
         self._tm0 = m.motor_torque_nm
