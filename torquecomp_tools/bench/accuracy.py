@@ -25,7 +25,7 @@ from .machine import machine_info, save_result
 LAWS = (PAPER_LAW, DEFAULT_LAW)
 TIERS = ("ideal", "production")
 
-#: Targets for the default law (issue: bench).
+#: Accuracy targets for the default law (README, Results).
 TARGETS = {
     "ideal_paper_max": 0.002,
     "production_paper_median": 0.005,

@@ -134,7 +134,7 @@ def run_hil(
     verbose: bool,
     stall_probe: bool = True,
 ) -> dict[str, Any]:
-    """Run the bench; the result's keys are those of the module docstring and the issue's."""
+    """Run the bench; the result's keys are those of the module docstring."""
     from firmware_py.wiring import with_estimator_overrides
 
     duration = duration_s if duration_s is not None else default_duration_s(scenario)
