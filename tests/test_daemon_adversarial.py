@@ -9,19 +9,17 @@ import resource
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 
 from firmware_py import persistence, statesaver
 from firmware_py.config import load_config
-from firmware_py.daemon import Daemon
 from firmware_py.errors import ConfigError
 from firmware_py.loop import NullSink
 from firmware_py.persistence import encode_state, load_state, save_state
 from firmware_py.wiring import build_compensator
 from tests.conftest import ROOT
-from tests.test_daemon import FlakyBus, daemon_config
+from tests.test_daemon import FlakyBus, daemon_config, fake_daemon, run, steps_s
 
 
 def _in_thread(target, timeout_s: float = 5.0) -> list[object]:
@@ -113,19 +111,20 @@ def test_configuration_that_is_not_a_regular_file_is_refused_at_once(tmp_path, k
 def test_reload_with_a_non_finite_timeout_keeps_the_daemon_running(tmp_path, caplog) -> None:
     path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-inf")
     good = path.read_text(encoding="utf-8")
-    daemon = Daemon(load_config(path), config_path=path, bus=FlakyBus())
+    config = load_config(path)
+
+    def on_step(comp, _t_s: float) -> None:
+        if comp.loop.steps == 20:
+            path.write_text(
+                good.replace("# [contract.messages.ENG_2]", "[contract.messages.ENG_2]\ncycle_time_s = inf"),
+                encoding="utf-8",
+            )
+            daemon.reload_requested.set()  # handled after this step
+
+    daemon, _ = fake_daemon(config, config_path=path, bus=FlakyBus(), on_step=on_step)
     caplog.set_level("INFO", logger="torquecomp")
-    thread = threading.Thread(target=daemon.run, kwargs={"duration_s": 1.0}, daemon=True)
-    thread.start()
-    time.sleep(0.2)
-    path.write_text(
-        good.replace("# [contract.messages.ENG_2]", "[contract.messages.ENG_2]\ncycle_time_s = inf"),
-        encoding="utf-8",
-    )
-    daemon.reload_requested.set()
-    time.sleep(0.3)
-    assert thread.is_alive(), caplog.text
-    thread.join(timeout=5.0)
+    assert run(daemon, steps_s(100)) == 0
+    assert daemon.comp.loop.steps == 100 and daemon.config is config  # ran on, unchanged
     assert "reload refused" in caplog.text and "cycle_time_s" in caplog.text
 
 
@@ -212,8 +211,8 @@ def test_final_save_that_fails_is_not_logged_as_saved(tmp_path, caplog, monkeypa
 
     monkeypatch.setattr(statesaver, "save_state", full)
     caplog.set_level("INFO", logger="torquecomp")
-    daemon = Daemon(config, bus=FlakyBus())
-    daemon.run(duration_s=0.1)
+    daemon, _ = fake_daemon(config, bus=FlakyBus())
+    assert run(daemon, steps_s(10)) == 0
     assert "saving state to" in caplog.text and "failed" in caplog.text
     assert "state saved to" not in caplog.text
 
@@ -225,12 +224,12 @@ def test_reload_with_a_new_state_path_saves_there(tmp_path, caplog) -> None:
     path = daemon_config(tmp_path, "unused", "")
     text = path.read_text(encoding="utf-8")
     save_state(tmp_path / "state.bin", "filtered_rls", [0.8, 0.0, 1.0, 0.0, 1.0, 1.0, 3.0])
-    daemon = Daemon(load_config(path), config_path=path, bus=FlakyBus())
+    daemon, _ = fake_daemon(load_config(path), config_path=path, bus=FlakyBus())
     caplog.set_level(logging.INFO, logger="torquecomp")
     new = tmp_path / "moved" / "new.bin"
     path.write_text(text.replace(str(tmp_path / "state.bin"), str(new)), encoding="utf-8")
-    daemon.reload_requested.set()
-    daemon.run(duration_s=0.3)
+    daemon.reload_requested.set()  # handled after the first step
+    run(daemon, steps_s(30))
     assert "configuration reloaded" in caplog.text
     state, why = load_state(new, "filtered_rls", 0.5, 1.5)
     assert state is not None and state.values[0] == pytest.approx(0.8), why
@@ -245,8 +244,8 @@ def test_a_refused_state_is_kept_aside_not_overwritten(tmp_path, caplog) -> None
     save_state(state, "paper", [0.81, 12.0])  # the shipped law is filtered_rls
     before = state.read_bytes()
     caplog.set_level("INFO", logger="torquecomp")
-    daemon = Daemon(load_config(path), config_path=path, bus=FlakyBus())
-    daemon.run(duration_s=0.3)
+    daemon, _ = fake_daemon(load_config(path), config_path=path, bus=FlakyBus())
+    run(daemon, steps_s(30))
     aside = tmp_path / "state.bin.rejected"
     assert aside.read_bytes() == before and "kept as" in caplog.text
     restored, why = load_state(state, "filtered_rls", 0.5, 1.5)  # the new law's own state
@@ -255,7 +254,7 @@ def test_a_refused_state_is_kept_aside_not_overwritten(tmp_path, caplog) -> None
 
 def test_a_missing_state_leaves_nothing_aside(tmp_path) -> None:
     path = daemon_config(tmp_path, f"tc-{os.getpid()}-adv-none")
-    Daemon(load_config(path), config_path=path, bus=FlakyBus()).run(duration_s=0.2)
+    run(fake_daemon(load_config(path), config_path=path, bus=FlakyBus())[0], steps_s(20))
     assert (tmp_path / "state.bin").exists() and not (tmp_path / "state.bin.rejected").exists()
 
 
