@@ -1,4 +1,8 @@
-"""`vcan-sim` command line: bad input, offline run with its speed figure, live runner on a virtual bus."""
+"""`vcan-sim` command line: bad input, offline run with its speed figure, live runner on a virtual bus.
+
+The live runner's schedule is checked on a bus with a clock of its own (time passes only in its receive
+timeout), so that the checks hold on a busy machine: no wall-clock time, lag or duration is asserted.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -129,7 +134,79 @@ def _compensator(bus: can.BusABC, stop: threading.Event, seen: list[int]) -> Non
             bus.send(can.Message(arbitration_id=tqc.frame_id, data=data, is_extended_id=False))
 
 
-def test_live_runner_plays_in_real_time_and_logs_all_traffic() -> None:
+class ClockBus:
+    """A bus on a fake clock, s: `recv(timeout)` lets the time pass up to the next reply due (or all of
+    `timeout`); each ENG_1 sent is answered by a TQC_1 `reply_after_s` later."""
+
+    def __init__(self, reply_after_s: float = 0.001) -> None:
+        self.now_s = 1000.0
+        self.reply_after_s = reply_after_s
+        self.sent: list[tuple[float, int]] = []
+        self.replies: list[tuple[float, can.Message]] = []
+        self.on_send: list[Callable[[float], None]] = []
+        self.tqc1 = can.Message(arbitration_id=0x300, data=bytes(8), is_extended_id=False)
+
+    def clock(self) -> float:
+        return self.now_s
+
+    def recv(self, timeout: float) -> can.Message | None:
+        if self.replies and self.replies[0][0] <= self.now_s + timeout:
+            t_s, msg = self.replies.pop(0)
+            self.now_s = max(self.now_s, t_s)
+            return msg
+        self.now_s += timeout
+        return None
+
+    def send(self, msg: can.Message) -> None:
+        self.sent.append((self.now_s, msg.arbitration_id))
+        if msg.arbitration_id == 0x100:
+            self.replies.append((self.now_s + self.reply_after_s, self.tqc1))
+        for hook in self.on_send:
+            hook(self.now_s)
+
+
+def _paper_frames(duration_s: float) -> list[tuple[int, int, bytes]]:
+    """The frames (µs, id, data) a live run of the paper scenario sends, with seed 3."""
+    from vcan_sim.stream import FrameStream
+
+    sim = build_simulation(ScenarioConfig("paper", duration_s=duration_s))
+    return list(FrameStream(sim, build_packers(DB), EcuBehaviour(seed=3)).frames(duration_s))
+
+
+def test_live_runner_sends_each_frame_at_its_due_time_on_its_clock() -> None:
+    bus = ClockBus()
+    log = io.StringIO()
+    sim = build_simulation(ScenarioConfig("paper", duration_s=1.0))
+    runner = LiveRunner(
+        bus, sim, build_packers(DB), EcuBehaviour(seed=3), 1.0, threading.Event(), log, clock=bus.clock
+    )
+    stats = runner.run()
+    expected = _paper_frames(1.0)
+    assert [(round((t - 1000.0) * 1e6), i) for t, i in bus.sent] == [(t, i) for t, i, _ in expected]
+    assert stats.sent == 600 and stats.send_errors == 0 and not stats.stopped
+    assert stats.late_frames == 0 and stats.max_lag_s < 1e-9  # the clock moved only while it waited
+    assert bus.now_s == pytest.approx(1001.0)  # and it played for its duration, no longer
+    # every reply logged as received, at its time on the clock
+    assert stats.received == {0x300: 100}
+    lines = [parse_line(line) for line in log.getvalue().splitlines()]
+    assert len(lines) == 700 and [t for t, *_ in lines] == sorted(t for t, *_ in lines)
+    assert [i for _, _, i, _ in lines].count(0x300) == 100
+
+
+def test_live_runner_stops_on_the_event() -> None:
+    bus = ClockBus()
+    stop = threading.Event()
+    bus.on_send.append(lambda t_s: stop.set() if t_s >= 1000.3 else None)
+    sim = build_simulation(ScenarioConfig("paper"))
+    runner = LiveRunner(bus, sim, build_packers(DB), EcuBehaviour(), 60.0, stop, clock=bus.clock)
+    stats = runner.run()
+    assert stats.stopped
+    # the frame that set the event was the last: the runner looks at the event before each wait
+    assert stats.sent == len(bus.sent) and bus.sent[-1][0] >= 1000.3 > bus.sent[-2][0]
+    assert bus.now_s < 1000.3 + 0.011
+
+
+def test_live_runner_logs_all_traffic_on_a_virtual_bus() -> None:
     channel = "vcan-sim-test-live"
     sim_bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
     peer = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
@@ -143,15 +220,12 @@ def test_live_runner_plays_in_real_time_and_logs_all_traffic() -> None:
         runner = LiveRunner(
             sim_bus, sim, build_packers(DB), EcuBehaviour(seed=3), 1.0, threading.Event(), log
         )
-        t0 = time.monotonic()
         stats = runner.run()
-        wall = time.monotonic() - t0
     finally:
         stop.set()
         peer_thread.join(5.0)
         sim_bus.shutdown()
         peer.shutdown()
-    assert 0.95 <= wall <= 1.6
     assert stats.sent == 600 and stats.send_errors == 0 and not stats.stopped
     assert seen.count(0x100) == 100
     assert stats.received.get(0x300, 0) >= 90
@@ -160,26 +234,25 @@ def test_live_runner_plays_in_real_time_and_logs_all_traffic() -> None:
     assert len(ids) == 600 + stats.received[0x300]
     times = [parse_line(line)[0] for line in log.getvalue().splitlines()]
     assert times == sorted(times)
-    assert stats.max_lag_s < 0.2
 
 
-def test_live_runner_stops_on_the_event() -> None:
+def test_live_runner_in_a_thread_stops_on_the_event() -> None:
     bus = can.Bus(interface="virtual", channel="vcan-sim-test-stop", receive_own_messages=False)
     stop = threading.Event()
     try:
         sim = build_simulation(ScenarioConfig("paper"))
         runner = LiveRunner(bus, sim, build_packers(DB), EcuBehaviour(), 60.0, stop)
         thread = threading.Thread(target=runner.run)
-        t0 = time.monotonic()
         thread.start()
-        time.sleep(0.3)
+        deadline = time.monotonic() + 30.0  # a deadline, not a measure
+        while runner.stats.sent == 0 and time.monotonic() < deadline:
+            time.sleep(0.001)
         stop.set()
-        thread.join(2.0)
+        thread.join(30.0)  # a deadline: it ends within MAX_WAIT_S of the event when the machine is idle
         assert not thread.is_alive()
-        assert time.monotonic() - t0 < 1.0
     finally:
         bus.shutdown()
-    assert runner.stats.stopped and 100 <= runner.stats.sent <= 300
+    assert runner.stats.stopped and 0 < runner.stats.sent < 6000  # not the 60 s it was given
 
 
 def test_live_command_line_stops_cleanly_on_sigterm(tmp_path: Path) -> None:
