@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -336,3 +337,25 @@ def test_a_plugin_cannot_take_over_a_builtin_command(monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(metadata, "entry_points", lambda group: [fake, *real])
     assert "run" not in {p.name for p in cli.plugins()}
     assert {"bench", "plot"} <= {p.name for p in cli.plugins()}
+
+
+# -- the files describe the product ----------------------------------------------------------------
+
+#: A reference to a numbered or a relative work period (the word, then a number, or "this" before it).
+_WORK_PERIOD = re.compile(r"\bsessions?[- ]\d|\b(?:this|earlier|previous|last|next) sessions?\b", re.I)
+
+
+def test_no_file_dates_its_content_by_work_period() -> None:
+    """Results carry a date, a version or a commit; history lives in git, not in the files."""
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True)
+    if tracked.returncode != 0:
+        pytest.skip("not a git checkout")
+    found = []
+    for name in tracked.stdout.splitlines():
+        path = ROOT / name
+        if path.suffix not in {".md", ".py", ".toml", ".sh", ".service", ".txt", ""} or not path.is_file():
+            continue
+        for number, line in enumerate(path.read_text(errors="replace").splitlines(), 1):
+            if _WORK_PERIOD.search(line):
+                found.append(f"{name}:{number}: {line.strip()}")
+    assert found == []
