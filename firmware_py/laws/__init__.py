@@ -7,13 +7,19 @@ and reports what they achieve.
 
 from __future__ import annotations
 
-from typing import Any
-
 from ..vehicle import VehicleParams
 from .base import Law
 from .filtered_rls import FilteredRlsLaw
 from .paper import PaperLaw
-from .params import DEFAULT_LAW, LAW_PARAMS, PAPER_LAW, EstimatorParams, FilteredRlsParams, PaperParams
+from .params import (
+    DEFAULT_LAW,
+    LAW_PARAMS,
+    PAPER_LAW,
+    EstimatorParams,
+    FilteredRlsParams,
+    LawParams,
+    PaperParams,
+)
 
 #: Law name -> its class.
 LAWS: dict[str, type[Law]] = {PAPER_LAW: PaperLaw, DEFAULT_LAW: FilteredRlsLaw}
@@ -27,6 +33,7 @@ __all__ = [
     "FilteredRlsLaw",
     "FilteredRlsParams",
     "Law",
+    "LawParams",
     "PaperLaw",
     "PaperParams",
     "make_law",
@@ -34,7 +41,10 @@ __all__ = [
 
 
 def make_law(
-    name: str, vehicle: VehicleParams, params: Any = None, estimator: EstimatorParams | None = None
+    name: str,
+    vehicle: VehicleParams,
+    params: LawParams | None = None,
+    estimator: EstimatorParams | None = None,
 ) -> Law:
     """The law registered as `name`, with its `params` (None: defaults) and the shared `estimator` settings.
 
