@@ -21,16 +21,11 @@ from packaging.requirements import Requirement
 
 from firmware_py import cli
 from firmware_py.errors import CommandUnavailable
+from tests.test_packaging import PACKAGE_ROOTS
 
 ROOT = Path(__file__).resolve().parent.parent
-#: the product's packages: source folder -> import name
-PACKAGES = {
-    "firmware_py": "firmware_py",
-    "vcan_sim": "vcan_sim",
-    "torquecomp_tools": "torquecomp_tools",
-    "dbc": "torquecomp_contract",
-    "tools/vm": "tools.vm",
-}
+#: the product's packages: source folder -> import name (the installed ones, and the VM harness)
+PACKAGES = {**PACKAGE_ROOTS, "tools/vm": "tools.vm"}
 #: which product packages each may import (the layering of docs/architecture.md)
 MAY_IMPORT = {
     "firmware_py": {"firmware_py", "torquecomp_contract"},
