@@ -154,7 +154,29 @@ def test_a_probe_ends_when_the_bench_that_started_it_is_killed() -> None:
     finally:
         bench.kill()
         bench.wait()
-    deadline = time.monotonic() + 3.0
+    # it ends within 0.1 s of its own check; the deadline only bounds a loaded machine's start-up
+    deadline = time.monotonic() + 60.0
     while _alive(pid) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _alive(pid)
+
+
+def test_a_probe_whose_bench_died_before_it_started_ends_too() -> None:
+    """The bench names itself as the parent: a probe orphaned while it was still starting (its
+    parent already init or a subreaper when it first looks) ends as well."""
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # a process id that is no one's parent now
+    probe = subprocess.Popen(
+        [
+            *(sys.executable, "-m", "torquecomp_tools.bench.stalls"),
+            *("--cpu", str(min(os.sched_getaffinity(0))), "--parent", str(gone.pid)),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        probe.wait(timeout=60.0)
+    finally:
+        probe.kill()
+    assert probe.returncode == 1  # orphaned: no report
+    assert probe.stdout is not None and probe.stdout.read() == ""

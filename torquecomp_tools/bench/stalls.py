@@ -140,7 +140,10 @@ class StallProbe:
         for cpu in self.cpus:
             self._procs.append(
                 subprocess.Popen(
-                    [sys.executable, "-m", "torquecomp_tools.bench.stalls", "--cpu", str(cpu)],
+                    [
+                        *(sys.executable, "-m", "torquecomp_tools.bench.stalls"),
+                        *("--cpu", str(cpu), "--parent", str(os.getpid())),
+                    ],
                     stdout=subprocess.PIPE,
                     text=True,
                 )
@@ -297,6 +300,13 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m torquecomp_tools.bench.stalls", description=__doc__.split("\n")[0]
     )
     parser.add_argument("--cpu", type=int, required=True, help="the CPU to probe")
+    parser.add_argument(
+        "--parent",
+        type=int,
+        metavar="PID",
+        help="end when this process is no longer the parent (default: the parent at start; a bench "
+        "passes its own id, so that one killed while the probe was still starting is seen too)",
+    )
     args = parser.parse_args(argv)
     stopped = False
 
@@ -306,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop_handler)
     signal.signal(signal.SIGINT, stop_handler)
-    parent = os.getppid()
+    parent = args.parent if args.parent is not None else os.getppid()
     calls = 0
 
     def stop() -> bool:
