@@ -12,6 +12,11 @@ held), then stopped with SIGTERM.
 The recording replayed through `torquecomp replay` must give the daemon's final Ĉ: on a host with vcan
 this module checks it itself; in the guest, where a replay costs a minute of emulation, the host does it
 on the guest's files (tests/test_vm_vcan_suite.py), with the same check (`rig.check_recording_replay`).
+
+What is asserted is what the daemon guarantees, with tolerances a loaded, emulated machine meets: every
+output message at its DBC cycle time, no frame dropped by its receive queue, the state transitions. Its
+timing figures (overruns, the simulator's lag) are recorded (vcan-measurements.json), not asserted: they
+are measured by `torquecomp bench hil`.
 """
 
 from __future__ import annotations
@@ -67,10 +72,10 @@ class PaperRun:
 def run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
     if not USABLE:
         pytest.fail(f"TORQUECOMP_VCAN={CHANNEL} is set but unusable: {REASON}")
-    d = rig.artifact_dir("paper", tmp_path_factory.mktemp("vcan"))
+    d = rig.work_dir("paper", tmp_path_factory.mktemp("vcan"))
     config = rig.write_config(d, CHANNEL, d / "state.bin")
     t0 = time.monotonic()
-    with rig.Rig(d, CHANNEL) as r:
+    with rig.Rig(d, CHANNEL, keep_as="paper") as r:
         notify = r.notify_listener()
         dump = r.candump(d / "candump.log")
         daemon = r.daemon(config, notify=notify, watchdog_s=5.0)
@@ -82,7 +87,7 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
         assert sim.alive(), f"vcan-sim ended early:\n{sim.text()}"
         filters = rig.rx_filters()
         sample = rig.sample_with_daemon_filters(config, 2.0)
-        sim_rc = sim.wait(SIM_S * 6)
+        sim_rc = sim.wait(SIM_S * 10)  # host seconds: about 3 per guest second while all three run
         t_sim_end = time.time()
         time.sleep(AFTER_S)
         alive = daemon.alive()
@@ -95,7 +100,8 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> PaperRun:
         daemon_log = daemon.text()
         sim_text = sim.text()
     wall = {"daemon_start_s": t_ready - t0, "run_s": t_end - t_ready}
-    rig.record("paper_run", {**wall, **rig.sim_report(sim_text)})
+    stopped = rig.stopped_line(daemon_log)
+    rig.record("paper_run", {**wall, **rig.sim_report(sim_text), "overruns": int(stopped["overruns"])})
     return PaperRun(
         dir=d,
         config=config,
@@ -119,15 +125,13 @@ def _daemon_c_hat(run: PaperRun) -> float:
     return float(rig.stopped_line(run.daemon_log)["C^"])
 
 
-def test_simulator_played_the_whole_scenario_in_real_time(run: PaperRun) -> None:
+def test_simulator_played_the_whole_scenario(run: PaperRun) -> None:
     assert run.sim_rc == 0, run.sim_text
     rep = rig.sim_report(run.sim_text)
     assert rep["simulated_s"] == pytest.approx(SIM_S)
     assert rep["sent"] == 6 * 100 * SIM_S  # six ECU frames every 10 ms
-    # the daemon's output frames reached it through the kernel: ~110 per second
-    assert rep["received"] > 0.9 * 110 * SIM_S
-    # lateness bounded: each frame left within 20 ms of its due time (a 10 ms cycle's jitter budget x2)
-    assert rep["max_lag_ms"] < 20.0, rep
+    # the daemon's output frames reached it through the kernel: 110 per second
+    assert rep["received"] >= rig.PRESENT_SHARE * 110 * SIM_S, rep
 
 
 def test_daemon_converges_to_the_true_c(run: PaperRun) -> None:
@@ -147,15 +151,15 @@ if not harness.in_vm():  # in the guest: tests/test_vm_vcan_suite.py replays the
 
 def test_output_frames_keep_their_dbc_cycle_times(run: PaperRun) -> None:
     out = rig.Outputs(run.frames)
-    for can_id, frames, tol in ((rig.TQC_1, out.tqc1, 0.001), (rig.TQC_2, out.tqc2, 0.010)):
+    for can_id, frames in ((rig.TQC_1, out.tqc1), (rig.TQC_2, out.tqc2)):
         cycle = out.cycle_s[can_id]
         times = [t for t, _ in frames]
         span = times[-1] - times[0]
         assert span > SIM_S, f"{can_id:#x}: recorded over {span:.1f} s only"
-        assert rig.median_period(times) == pytest.approx(cycle, abs=tol), can_id
-        # and none missing: the count fits the span (the schedule skips a period only on an overrun)
-        assert len(times) - 1 == pytest.approx(span / cycle, rel=0.01), (can_id, len(times), span)
-    assert rig.stopped_line(run.daemon_log)["overruns"] == "0"
+        assert rig.median_period(times) == pytest.approx(cycle, rel=rig.PERIOD_REL), can_id
+        # present in (nearly) every period of the grid, and never more often than it
+        periods = round(span / cycle)
+        assert rig.PRESENT_SHARE * periods <= len(times) - 1 <= periods, (can_id, len(times), span)
 
 
 def test_daemon_holds_c_hat_in_fault_after_the_simulator_stopped(run: PaperRun) -> None:
@@ -199,6 +203,9 @@ def test_daemon_speaks_the_notify_protocol_with_counters(run: PaperRun) -> None:
     assert run.watchdog_count >= run_s / 2.5 - 2, run.watchdog_count
     assert len(run.statuses) >= run_s - 5  # once a second
     assert all({"C^", "state", "rx_dropped", "overruns"} <= s.keys() for s in run.statuses)
+    assert all(s["overruns"].isdigit() for s in run.statuses), run.statuses[-1]
     states = {s["state"] for s in run.statuses}
     assert "FAULT" in states and states & {"ADAPTING", "CONVERGED"}, states
-    assert all(s["rx_dropped"] == "0" and s["overruns"] == "0" for s in run.statuses), run.statuses[-1]
+    # no frame dropped by the daemon's own receive queue
+    assert all(s["rx_dropped"] == "0" for s in run.statuses), run.statuses[-1]
+    assert rig.stopped_line(run.daemon_log)["rx_dropped"] == "0"

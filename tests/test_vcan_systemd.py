@@ -8,7 +8,11 @@ writes vanish at power-off; or on a host with TORQUECOMP_SYSTEMD_TEST=1 (it inst
 
 The installation follows docs/deployment.md, with one difference: the venv at /opt/torquecomp/venv is made
 from Debian's /usr/bin/python3 and reaches the project's packages through a .pth file naming the
-development venv's site-packages (the guest has no network for `pip install`).
+development venv's site-packages (the guest has no network for `pip install`). Before the unit is enabled
+the installed daemon runs once for a second, outside systemd: it reads the files the unit's start will
+read, so that in the guest (whose clock races while a process waits for the host's 9p export,
+`tools.vm.limits`) the unit's TimeoutStartSec= and WatchdogSec= time the daemon, not the host's disk.
+The test's own waits are limits on the host's clock.
 """
 
 from __future__ import annotations
@@ -17,8 +21,8 @@ import json
 import os
 import re
 import shutil
-import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +30,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tools.vm import harness, rig
+from tools.vm import harness, limits, rig
 
 REPO = Path(__file__).resolve().parents[1]
 UNIT = "torquecomp@{}.service"
@@ -58,7 +62,8 @@ STATE = Path("/var/lib/private/torquecomp/state.bin")  # StateDirectory= with Dy
 
 
 def sh(*args: str, check: bool = True, timeout: float = 120) -> str:
-    p = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+    """A command's stdout; AssertionError on a failure (`check`) or after `timeout` s (a limit)."""
+    p = limits.run(args, timeout)
     if check and p.returncode != 0:
         raise AssertionError(f"{' '.join(args)}: status {p.returncode}\n{p.stdout}{p.stderr}")
     return p.stdout
@@ -107,6 +112,16 @@ def install() -> None:
     sh("systemctl", "daemon-reload")
 
 
+def first_run() -> str:
+    """The installed daemon for a second on the interface (its own state file): its log."""
+    with tempfile.TemporaryDirectory(prefix="tq-first-run-") as d:
+        config = rig.write_config(Path(d), CHANNEL, Path(d) / "state.bin")
+        argv = [str(VENV / "bin" / "torquecomp"), "run", "--config", str(config), "--duration", "1"]
+        p = limits.run([*argv, "--interface", "socketcan", "--channel", CHANNEL], 240)
+    assert p.returncode == 0, f"{' '.join(argv)}: status {p.returncode}\n{p.stdout}{p.stderr}"
+    return p.stderr
+
+
 def wait_show(pred: str, timeout_s: float, **want: str) -> dict[str, str]:
     got: dict[str, str] = {}
 
@@ -138,6 +153,7 @@ class UnitRun:
 @pytest.fixture(scope="module")
 def unit() -> UnitRun:
     install()
+    assert "running: law " in first_run()
     # the interface appears after the unit is enabled: [Install] WantedBy= its device unit starts it
     sh("ip", "link", "del", "dev", CHANNEL, check=False)
     sh("systemctl", "enable", UNIT)
@@ -236,9 +252,11 @@ def test_reload_keeps_the_process(unit: UnitRun) -> None:
 def test_hung_daemon_is_killed_by_the_watchdog_and_restarted(unit: UnitRun) -> None:
     timeouts = _unit_messages(unit, r"[Ww]atchdog timeout")
     assert timeouts, [m for _, m in _unit_messages(unit, ".")]
-    # 5 s after the last WATCHDOG=1, which came at most 2.5 s before the SIGSTOP
+    # after the SIGSTOP (the running daemon kept the watchdog fed), at most WatchdogSec=5s after the
+    # last WATCHDOG=1, which came before it; 2 s for the journal's time stamp, taken on receipt (guest
+    # clock). How early the last ping came is the loop's timing, not asserted.
     delay_s = (timeouts[0][0] - unit.t_stop) / 1e6
-    assert 2.0 <= delay_s <= 6.5, delay_s
+    assert 0.0 < delay_s <= 5.0 + 2.0, delay_s
     assert _unit_messages(unit, r"ABRT|signal 6|code=dumped")
     assert _unit_messages(unit, r"Scheduled restart job, restart counter is at 1")
     a = unit.after_restart

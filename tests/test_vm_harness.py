@@ -12,12 +12,13 @@ import platform
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tools.vm import harness
+from tools.vm import harness, limits
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -90,6 +91,26 @@ def test_command_output_is_the_text_between_the_guest_markers() -> None:
     assert harness.command_output("no markers\n") == ""
 
 
+def test_limits_name_what_was_awaited_and_scale_with_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(harness.ENV_IN_VM, raising=False)
+    with pytest.raises(AssertionError, match=r"timed out after 0\.01 s waiting for the moon"):
+        limits.wait_for(lambda: False, 0.01, "the moon", poll_s=0.001)
+    monkeypatch.setenv(limits.ENV_SCALE, "3")
+    with pytest.raises(AssertionError, match=r"after 0\.03 s waiting for"):
+        limits.wait_for(lambda: False, 0.01, "the moon", poll_s=0.001)
+    assert limits.wait_for(lambda: True, 0.0, "nothing") > 0
+    monkeypatch.setenv(limits.ENV_SCALE, "0")
+    with pytest.raises(ValueError, match=limits.ENV_SCALE):
+        limits.scale()
+
+
+def test_limited_command_is_killed_at_its_limit_and_its_output_kept() -> None:
+    p = limits.run(["sh", "-c", "echo out; echo err >&2; exit 4"], 60)
+    assert (p.returncode, p.stdout, p.stderr) == (4, "out\n", "err\n")
+    with pytest.raises(AssertionError, match="sleep 600 to end"):
+        limits.run(["sleep", "600"], 0.2)
+
+
 # ---------------------------------------------------------------- in a guest
 
 
@@ -117,14 +138,17 @@ def _qemu_processes_for(path: Path) -> list[int]:
 @pytest.mark.usefixtures("vm")
 def test_trivial_command_runs_in_the_guest_kernel_with_host_cwd_path_and_vcan0(tmp_path: Path) -> None:
     out = tmp_path / "out"
+    t_before = time.time()
     r = harness.run_in_vm(
         'echo "cwd=$(pwd)"; echo "path=$PATH"; echo "vcan=$TORQUECOMP_VCAN vm=$TORQUECOMP_VM";'
         ' echo "kernel=$(uname -r)"; echo "type=$(cat /sys/class/net/vcan0/type)";'
-        ' ip -o link show vcan0; ip -o link show lo; echo result >"$TORQUECOMP_VM_OUT/file.txt"',
+        ' ip -o link show vcan0; ip -o link show lo; echo result >"$TORQUECOMP_VM_OUT/file.txt";'
+        f" {sys.executable} -c 'from tools.vm import limits; print(\"limit_clock=%.6f\" % limits.clock())'",
         timeout_s=90,
         cwd=REPO,
         out_dir=out,
     )
+    t_after = time.time()
     assert r.completed and r.returncode == 0, r.console + r.stderr
     lines = r.stdout.splitlines()
     assert f"cwd={REPO}" in lines
@@ -136,7 +160,9 @@ def test_trivial_command_runs_in_the_guest_kernel_with_host_cwd_path_and_vcan0(t
     assert any(": vcan0: " in ln and ",UP" in ln for ln in lines), r.stdout
     assert any(": lo: " in ln and ",UP" in ln for ln in lines), r.stdout
     assert (out / "file.txt").read_text() == "result\n"
-    assert r.elapsed_s < 90
+    # the guest's limits are on the host's clock: read in the guest, it lies within the host's run
+    limit_clock = float(next(ln for ln in lines if ln.startswith("limit_clock=")).split("=")[1])
+    assert t_before <= limit_clock <= t_after, (t_before, limit_clock, t_after)
     print(f"vcan-vm trivial command: boot+run+poweroff {r.elapsed_s:.1f} s")
 
 
@@ -155,8 +181,7 @@ def test_time_limit_stops_the_guest(tmp_path: Path) -> None:
     r = harness.run_in_vm("echo started; sleep 600", timeout_s=15, out_dir=tmp_path)
     assert r.timed_out and not r.completed
     assert r.returncode == harness.EXIT_TIMEOUT
-    assert "time limit" in r.stderr
-    assert r.elapsed_s < 15 + 15
+    assert "time limit of 15 s hit" in r.stderr  # the script's own limit, not the harness's fallback kill
     assert _qemu_processes_for(tmp_path) == []
 
 

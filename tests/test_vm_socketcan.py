@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tools.vm import harness
+from tools.vm import harness, limits
 
 CHANNEL = os.environ.get(harness.ENV_VCAN) or "vcan0"
 _OK, _REASON = harness.host_vcan(CHANNEL)
@@ -37,6 +37,8 @@ MAPPED_OUTPUT_IDS = (0x300, 0x301)
 MAPPED_IDS = MAPPED_INPUT_IDS + MAPPED_OUTPUT_IDS
 
 RECV_TIMEOUT_S = 5.0  # generous: inside the TCG guest everything runs ~20x slower than on the host
+#: Limit for a can-utils command (`tools.vm.limits`: on the host's clock in the guest).
+COMMAND_LIMIT_S = 30.0
 
 
 @pytest.fixture(autouse=True)
@@ -52,6 +54,11 @@ def _tool(name: str) -> str:
             pytest.fail(f"{name} (can-utils) missing inside the VM guest; run tools/vm/vcan-vm.sh setup")
         pytest.skip(f"{name} not installed (Debian package can-utils)")
     return path
+
+
+def _run(*args: str) -> None:
+    p = limits.run(args, COMMAND_LIMIT_S)
+    assert p.returncode == 0, f"{' '.join(args)}: status {p.returncode}\n{p.stderr}"
 
 
 def _bus(**kwargs: object) -> can.BusABC:
@@ -86,7 +93,7 @@ def test_cansend_frames_reach_python_can_socketcan() -> None:
     with _bus() as bus:
         assert bus.channel_info.endswith(CHANNEL) or CHANNEL in bus.channel_info
         for text, *_ in CANSEND_FRAMES:
-            subprocess.run([cansend, CHANNEL, text], check=True, timeout=30)
+            _run(cansend, CHANNEL, text)
         for text, can_id, ext, rtr, dlc, data in CANSEND_FRAMES:
             msg = bus.recv(timeout=RECV_TIMEOUT_S)
             assert msg is not None, f"frame {text} sent with cansend was not received"
@@ -128,22 +135,25 @@ def test_candump_l_records_frames_in_log_format(tmp_path: Path) -> None:
     try:
         with _bus() as bus:
             # candump is listening once a sync frame shows up in its output
-            deadline = time.monotonic() + 30
+            limit = limits.Limit(COMMAND_LIMIT_S)
             while True:
-                assert time.monotonic() < deadline, "candump printed nothing for 30 s"
+                assert not limit.expired(), limit.message("candump to print a frame")
                 bus.send(can.Message(arbitration_id=SYNC_ID, data=b"\x01", is_extended_id=False))
                 line = read_line(time.monotonic() + 0.5)
                 if line:
                     break
             t_start = time.time()
             for text, *_ in CANSEND_FRAMES:
-                subprocess.run([cansend, CHANNEL, text], check=True, timeout=30)
+                _run(cansend, CHANNEL, text)
             bus.send(can.Message(arbitration_id=SYNC_ID, data=b"\x02", is_extended_id=False))
             t_end = time.time()
-            deadline = time.monotonic() + 30
+            limit = limits.Limit(COMMAND_LIMIT_S)
             while True:
-                line = read_line(deadline)
-                assert line is not None, f"candump output ended early: {lines}"
+                line = read_line(time.monotonic() + 0.5)
+                if line is None:
+                    assert proc.poll() is None, f"candump output ended early: {lines}"
+                    assert not limit.expired(), limit.message(f"candump to print the frames; got {lines}")
+                    continue
                 if line.endswith(f" {SYNC_ID:03X}#01"):
                     continue  # further sync frames sent before the first was printed
                 if line.endswith(f" {SYNC_ID:03X}#02"):
@@ -151,7 +161,7 @@ def test_candump_l_records_frames_in_log_format(tmp_path: Path) -> None:
                 lines.append(line)
     finally:
         proc.terminate()
-        proc.wait(timeout=30)
+        limits.wait(proc, COMMAND_LIMIT_S, "candump to end")
 
     assert len(lines) == len(CANSEND_FRAMES), lines
     stamps = []

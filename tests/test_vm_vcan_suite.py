@@ -49,8 +49,8 @@ def test_guest_ran_every_test_within_its_time_limit(guests: suite.SuiteResult, j
     assert jr.vm.completed, f"the guest did not complete: {_tail(jr)}"
     assert jr.outcomes is not None, f"no junit report from the guest: {_tail(jr)}"
     assert sorted(jr.outcomes) == sorted(jr.job.test_ids()), "the guest ran other tests than expected"
+    # its duration is reported, not asserted: the hard limit (host wall clock) stopped it if it ran over
     print(f"{job} guest: boot+tests+poweroff {jr.vm.elapsed_s:.0f} s; measurements: {jr.measurements}")
-    assert jr.vm.elapsed_s < jr.job.timeout_s
 
 
 @pytest.mark.parametrize(("job", "node"), IN_GUEST, ids=[node for _, node in IN_GUEST])

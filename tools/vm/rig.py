@@ -5,9 +5,15 @@ which sets ``TORQUECOMP_VCAN=vcan0``) or on a host whose own kernel has one. `ch
 a module skips with its reason when there is none and ``TORQUECOMP_VCAN`` is unset, and fails when it is
 set but the interface is unusable (the environment promised a bus).
 
-Everything is timed on the clock of the machine the tests run on. Inside the guest that clock is virtual
-(``vcan-vm.sh --icount``: instructions advance it, idle time is skipped), so the daemon's 10 ms schedule
-and the simulator's real-time play are judged in the guest's own time, as on a slow gateway.
+The scenarios are timed on the clock of the machine the tests run on. Inside the guest that clock is
+virtual (``vcan-vm.sh --icount``: instructions advance it, idle time is skipped), so the daemon's 10 ms
+schedule and the simulator's real-time play run in the guest's own time, as on a slow gateway. The
+processes' live files (configuration, state, logs, candump) are on the guest's own tmpfs, copied to the
+export only once they stopped: a process writing to the export waits for the host, and the guest's clock
+races on meanwhile. Time limits (how long to wait for a start, a stop, a command) are measured on the
+host's clock (`tools.vm.limits`). What the tests assert is what the product guarantees (messages at their
+cycle times, no frame dropped by its queue, the state transitions), never a timing figure of the loop
+(overruns, lag, jitter): those are measured by ``torquecomp bench hil`` and only recorded here.
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tools.vm import harness
+from tools.vm import harness, limits
 
 REPO = Path(__file__).resolve().parents[2]
 #: The shipped configuration the test copies are made from, and the project's DBC.
@@ -44,6 +50,18 @@ MAPPED_INPUT_IDS = (0x100, 0x101, 0x110, 0x120, 0x130, 0x140)
 TQC_1, TQC_2 = 0x300, 0x301
 CAN_EFF_FLAG = 0x8000_0000
 CAN_SFF_MASK = 0x7FF
+
+#: What the tests assert of the daemon's outputs: the share of an output message's periods in a run
+#: that must carry it. The loop skips the periods it missed (an overrun) and keeps its grid; on an
+#: emulated machine whose host is loaded, a daemon waiting for the host (a first read of a file over
+#: 9p) may miss a few periods (the paper run: 0 to 2 of 6200 with two busy loops on the host's 2 cores).
+#: 95 % is far from that, and far above what a missing message, a wrong cycle time or a stalled loop
+#: gives.
+PRESENT_SHARE = 0.95
+#: The median period of an output message may differ from its DBC cycle time by this share: on an
+#: absolute grid the median gap is the period whatever the lateness of single steps, so 10 % fails a
+#: wrong cycle time and nothing else.
+PERIOD_REL = 0.10
 
 
 # ---------------------------------------------------------------- where
@@ -63,14 +81,30 @@ def skip_reason(channel: str, reason: str) -> str:
     )
 
 
-def artifact_dir(name: str, fallback: Path) -> Path:
-    """A directory for a scenario's logs: under $TORQUECOMP_VM_OUT in the guest (kept for the host)."""
-    out = os.environ.get(harness.ENV_VM_OUT)
-    d = Path(out) / "artifacts" / name if out else fallback / name
+def work_dir(name: str, parent: Path) -> Path:
+    """A fresh directory `parent`/`name` for a scenario's live files, on the machine's own disk.
+
+    Never on the guest's 9p export: a process writing there (the daemon's log, its state, candump) waits
+    for the host, and meanwhile the guest's clock jumps over the periods of everyone else; the daemon
+    misses its own. `Rig(keep_as=...)` copies the files to the export once the processes stopped.
+    """
+    d = parent / name
     if d.exists():
         shutil.rmtree(d)
     d.mkdir(parents=True)
     return d
+
+
+def keep_artifacts(directory: Path, name: str) -> Path | None:
+    """Copy a scenario's files to $TORQUECOMP_VM_OUT/artifacts/`name` (for the host); None outside a guest."""
+    out = os.environ.get(harness.ENV_VM_OUT)
+    if not out:
+        return None
+    dest = Path(out) / "artifacts" / name
+    if dest.exists():
+        shutil.rmtree(dest)
+    shutil.copytree(directory, dest, ignore=shutil.ignore_patterns("*.sock"))
+    return dest
 
 
 def record(key: str, value: object) -> None:
@@ -89,14 +123,9 @@ def record(key: str, value: object) -> None:
 
 
 def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.1) -> float:
-    """Poll `pred` until true; returns when (monotonic). AssertionError naming `what` after `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if pred():
-            return time.monotonic()
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
-        time.sleep(poll_s)
+    """Poll `pred` until true; returns when (monotonic). AssertionError naming `what` after `timeout_s`
+    (a limit on the host's clock in a guest, `tools.vm.limits`)."""
+    return limits.wait_for(pred, timeout_s, what, poll_s)
 
 
 def write_config(directory: Path, channel: str, state_path: Path) -> Path:
@@ -111,12 +140,6 @@ def write_config(directory: Path, channel: str, state_path: Path) -> Path:
     return path
 
 
-def guest_uptime() -> float:
-    with contextlib.suppress(OSError, ValueError):
-        return float(Path("/proc/uptime").read_text().split()[0])
-    return float("nan")
-
-
 # ---------------------------------------------------------------- processes
 
 
@@ -127,7 +150,6 @@ class Proc:
         self.name = name
         self.argv = [str(a) for a in argv]
         self.log = log
-        self.t_start = time.monotonic()
         self._out = log.open("wb")
         self.popen = subprocess.Popen(
             self.argv,
@@ -138,7 +160,6 @@ class Proc:
             start_new_session=True,
         )
         self.pid = self.popen.pid
-        self.t_end: float | None = None
 
     def alive(self) -> bool:
         return self.popen.poll() is None
@@ -157,13 +178,8 @@ class Proc:
             os.kill(self.pid, sig)
 
     def wait(self, timeout_s: float) -> int:
-        try:
-            rc = self.popen.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f"{self.name} still running after {timeout_s:g} s") from None
-        if self.t_end is None:
-            self.t_end = time.monotonic()
-        return rc
+        """The exit status; AssertionError if it still runs after `timeout_s` (a `tools.vm.limits` limit)."""
+        return limits.wait(self.popen, timeout_s, f"{self.name} to end")
 
     def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 60.0) -> int:
         """Send `sig` and wait; SIGKILL (and AssertionError) if it does not end within `timeout_s`."""
@@ -232,11 +248,13 @@ def parse_status(text: str) -> dict[str, str]:
 
 
 class Rig:
-    """Starts the processes of a scenario; on exit stops every one still running (SIGTERM, then SIGKILL)."""
+    """Starts the processes of a scenario; on exit stops every one still running (SIGTERM, then SIGKILL)
+    and, with `keep_as`, copies `directory` to the guest's export (`keep_artifacts`)."""
 
-    def __init__(self, directory: Path, channel: str) -> None:
+    def __init__(self, directory: Path, channel: str, keep_as: str | None = None) -> None:
         self.dir = directory
         self.channel = channel
+        self.keep_as = keep_as
         self.procs: list[Proc] = []
         self.listeners: list[NotifyListener] = []
         self.env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -250,13 +268,14 @@ class Rig:
         for p in reversed(self.procs):
             if p.alive():
                 p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + 20.0
+        with contextlib.suppress(AssertionError):
+            limits.wait_for(lambda: not any(p.alive() for p in self.procs), 20.0, "the processes to end")
         for p in reversed(self.procs):
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
             p.kill()
         for n in self.listeners:
             n.close()
+        if self.keep_as is not None:
+            keep_artifacts(self.dir, self.keep_as)
 
     def start(self, name: str, argv: Sequence[object], env: dict[str, str] | None = None) -> Proc:
         p = Proc(name, argv, self.dir / f"{name}.out", {**self.env, **(env or {})})
@@ -319,7 +338,8 @@ def first_input_time(path: Path, timeout_s: float) -> float:
 
 
 def ip_link(channel: str, state: str) -> None:
-    subprocess.run(["ip", "link", "set", channel, state], check=True, timeout=30)
+    p = limits.run(["ip", "link", "set", channel, state], 30)
+    assert p.returncode == 0, f"ip link set {channel} {state}: status {p.returncode}\n{p.stderr}"
 
 
 # ---------------------------------------------------------------- what the bus carried

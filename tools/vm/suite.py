@@ -10,6 +10,11 @@ session, one after the other:
 - "systemd": tests/test_vcan_systemd.py with the host's systemd as PID 1 of the guest (``--init systemd``),
   on a virtual clock too: the watchdog's 5 s must not depend on how busy the host is.
 
+Each guest's hard limit (host wall clock: boot, every test, power-off) is its ``TORQUECOMP_VM_*_TIMEOUT``
+times ``$TORQUECOMP_VM_LIMIT_SCALE``; the limits inside are on the host's clock too (`tools.vm.limits`).
+Their files go to ``build/vm/suite/NAME`` (``$TORQUECOMP_VM_SUITE_OUT/NAME``: a second checkout's run
+beside this one's).
+
 `tools.vm.pytest_plugin` (hooked in tests/conftest.py) starts them in a background thread as soon as
 collection shows the suite is wanted, so that they run on the second core while the host's own tests run
 (TORQUECOMP_VM_BACKGROUND=0: only when the suite's first test needs them).
@@ -26,17 +31,17 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tools.vm import harness
+from tools.vm import harness, limits
 
 REPO = harness.REPO
-OUT_ROOT = REPO / "build" / "vm" / "suite"
+OUT_ROOT = Path(os.environ.get("TORQUECOMP_VM_SUITE_OUT") or REPO / "build" / "vm" / "suite")
 
 
 @dataclass(frozen=True)
 class Job:
     name: str
     files: tuple[str, ...]  # run in this order: each module's processes are gone before the next starts
-    timeout_s: float  # hard limit for the guest: boot, every test in it, power-off
+    timeout_s: float  # hard limit for the guest (host wall clock): boot, every test in it, power-off
     icount: int | None = None
     init: str = "stage2"
 
@@ -64,13 +69,13 @@ JOBS = (
     Job(
         "bus",
         ("tests/test_vm_socketcan.py", "tests/test_vcan_daemon.py", "tests/test_vcan_faults.py"),
-        float(os.environ.get("TORQUECOMP_VM_SUITE_TIMEOUT", "720")),
+        float(os.environ.get("TORQUECOMP_VM_SUITE_TIMEOUT", "720")) * limits.scale(),
         icount=0,
     ),
     Job(
         "systemd",
         ("tests/test_vcan_systemd.py",),
-        float(os.environ.get("TORQUECOMP_VM_SYSTEMD_TIMEOUT", "360")),
+        float(os.environ.get("TORQUECOMP_VM_SYSTEMD_TIMEOUT", "360")) * limits.scale(),
         icount=0,
         init="systemd",
     ),

@@ -19,7 +19,9 @@
 #   --icount SHIFT  virtual guest clock: each instruction takes 2^SHIFT ns of guest time (0: a 1-GIPS CPU)
 #                   and idle time is skipped, so real-time loops keep their schedule in guest time however
 #                   slow TCG is; one CPU only. Wall time is what the instructions cost (default
-#                   $TORQUECOMP_VM_ICOUNT, empty: off, the guest clock is the host's)
+#                   $TORQUECOMP_VM_ICOUNT, empty: off, the guest clock is the host's). While a process
+#                   waits for the host (9p) the clock jumps from timer to timer: time limits in the guest
+#                   belong on the host's clock (tools/vm/limits.py), a real-time process's files off 9p
 # run exit status: CMD's own, or 77 not set up, 124 time limit hit, 125 the guest gave no status.
 # Settings: TORQUECOMP_VM_BUILD (cache dir, default <repo>/build/vm), TORQUECOMP_VM_KERNEL (version),
 #   TORQUECOMP_VM_ACCEL (tcg; KVM hangs on some hosts), TORQUECOMP_VM_TIMEOUT, TORQUECOMP_VM_MEM,
@@ -365,6 +367,7 @@ cmd_run() {
     if [[ -n $icount ]]; then
         # the guest's clock counts executed instructions (2^shift ns each) and jumps over idle time:
         # the guest is a machine of fixed speed whatever the host's load, and never lags in its own time
+        # (but a wait for the host, a 9p request, is idle time too: the clock jumps through it)
         qemu+=(-icount "shift=$icount,sleep=off")
     fi
     local t0 t1 rc=0
