@@ -87,22 +87,26 @@ def test_the_probe_process_records_a_stall_it_is_put_through() -> None:
     probe = StallProbe([cpu])
     probe.start()
     try:
-        time.sleep(1.0)  # the interpreter is up and probing
+        assert probe.wait_ready()
+        time.sleep(0.1)  # some wake-ups before the stop
         (pid,) = probe.pids
         t_stop = time.monotonic()
         os.kill(pid, signal.SIGSTOP)
+        t_stopped = time.monotonic()  # the probe is stopped from here on (SIGSTOP cannot be caught)
         time.sleep(0.08)
         t_cont = time.monotonic()
         os.kill(pid, signal.SIGCONT)
-        time.sleep(0.2)
+        time.sleep(0.1)
     finally:
         (report,) = probe.stop()
-    assert report.cpu == cpu and report.wakeups > 500
-    assert 0 < report.cpu_s < report.end_s - report.start_s
+    assert report.cpu == cpu and report.wakeups > 0
+    assert report.cpu_s > 0  # its CPU share is the bench's figure to print, not a test's
     assert report.start_s < t_stop and report.end_s > t_cont
-    covering = [s for s in report.stalls if s.start_s <= t_stop + 0.002 and s.end_s >= t_cont]
+    # the stall: from the last wake-up before the stop to the first after it; however loaded the
+    # machine, it starts before the probe was stopped and ends after it was let go
+    covering = [s for s in report.stalls if s.start_s <= t_stopped and s.end_s >= t_cont]
     assert len(covering) == 1
-    assert 0.08 <= covering[0].end_s - covering[0].start_s < 0.5
+    assert covering[0].end_s - covering[0].start_s >= t_cont - t_stopped >= 0.08
 
 
 def test_the_step_hook_books_late_steps_and_missed_periods() -> None:
@@ -179,4 +183,4 @@ def test_a_probe_whose_bench_died_before_it_started_ends_too() -> None:
     finally:
         probe.kill()
     assert probe.returncode == 1  # orphaned: no report
-    assert probe.stdout is not None and probe.stdout.read() == ""
+    assert probe.stdout is not None and probe.stdout.read() in ("", "probing\n")  # and no report

@@ -153,6 +153,8 @@ def run_hil(
     probe_machine = stalls.StallProbe() if stall_probe else None
     if probe_machine is not None:
         probe_machine.start()
+        if not probe_machine.wait_ready():
+            print("bench hil: a stall probe did not start; its CPU is not probed", file=sys.stderr)
     daemon_thread = threading.Thread(target=daemon.run, name="daemon", daemon=True)
     daemon_thread.start()
     time.sleep(0.3)  # the daemon is up and listening before the first ECU frame

@@ -13,9 +13,10 @@ CAP_SYS_NICE) the probe still runs, and says so: its stalls then include the gue
 Times are CLOCK_MONOTONIC (`time.monotonic`), shared by all processes, so the bench matches the
 probe's stalls against its own late steps (`count_overlapping`).
 
-Run alone: ``python -m torquecomp_tools.bench.stalls --cpu N`` probes until SIGTERM or SIGINT, then prints
-one JSON object (`ProbeReport` fields) on standard output; it exits by itself, status 1, within
-0.1 s of its parent's end (a killed bench leaves no real-time process behind).
+Run alone: ``python -m torquecomp_tools.bench.stalls --cpu N [--parent PID]`` prints ``probing``
+once it probes, probes until SIGTERM or SIGINT, then prints one JSON object (`ProbeReport`
+fields) on standard output; it exits by itself, status 1, within 0.1 s of its parent's end (a
+killed bench leaves no real-time process behind).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import bisect
 import contextlib
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -41,6 +43,10 @@ STALL_THRESHOLD_S = 0.002
 STEAL_READ_EVERY = 10
 #: At most this many stalls are kept per CPU; more are counted in `stalls_dropped`.
 MAX_STALLS = 100_000
+#: What a probe process prints once it probes (its report, one JSON line, follows at the end).
+READY_LINE = "probing\n"
+#: How long `StallProbe.wait_ready` waits by default, s (an interpreter's start on a loaded machine).
+READY_TIMEOUT_S = 60.0
 #: The probe process checks every this many wake-ups (0.1 s) that its parent still runs.
 PARENT_CHECK_EVERY = 100
 
@@ -89,8 +95,15 @@ def _steal_reader(cpu: int) -> Callable[[], int | None]:
     return read
 
 
-def probe(cpu: int, stop: Callable[[], bool], clock: Callable[[], float] = time.monotonic) -> ProbeReport:
-    """Probe `cpu` until `stop()` is true; the calling process is pinned and made real-time."""
+def probe(
+    cpu: int,
+    stop: Callable[[], bool],
+    clock: Callable[[], float] = time.monotonic,
+    on_start: Callable[[], None] | None = None,
+) -> ProbeReport:
+    """Probe `cpu` until `stop()` is true; the calling process is pinned and made real-time.
+
+    `on_start` is called once the probing has begun (the probe process says "probing" then)."""
     with contextlib.suppress(OSError, AttributeError):
         os.sched_setaffinity(0, {cpu})
     try:
@@ -105,6 +118,8 @@ def probe(cpu: int, stop: Callable[[], bool], clock: Callable[[], float] = time.
     wakeups = 0
     steal_before = steal()
     start = prev = clock()
+    if on_start is not None:
+        on_start()
     while not stop():
         sleep(PROBE_SLEEP_S)
         now = clock()
@@ -129,6 +144,7 @@ class StallProbe:
     def __init__(self, cpus: Iterable[int] | None = None) -> None:
         self.cpus = sorted(cpus if cpus is not None else os.sched_getaffinity(0))
         self._procs: list[subprocess.Popen[str]] = []
+        self._ready: set[subprocess.Popen[str]] = set()
 
     @property
     def pids(self) -> list[int]:
@@ -149,6 +165,20 @@ class StallProbe:
                 )
             )
 
+    def wait_ready(self, timeout_s: float = READY_TIMEOUT_S) -> bool:
+        """Wait until every probe has begun probing (or `timeout_s` passed); True if all have."""
+        deadline = time.monotonic() + timeout_s
+        ready = True
+        for proc in self._procs:
+            if proc.stdout is None or proc in self._ready:
+                continue
+            remaining = max(0.0, deadline - time.monotonic())
+            if select.select([proc.stdout], [], [], remaining)[0] and proc.stdout.readline() == READY_LINE:
+                self._ready.add(proc)
+            else:
+                ready = False
+        return ready
+
     def stop(self) -> list[ProbeReport]:
         """Stop the probes and collect what they saw (a probe that failed gives no report)."""
         reports = []
@@ -161,9 +191,11 @@ class StallProbe:
                 proc.kill()
                 proc.communicate()
                 continue
-            if proc.returncode == 0 and out.strip():
-                reports.append(parse_report(json.loads(out)))
+            report = out.strip().rpartition(READY_LINE)[2].strip()  # the JSON follows "probing"
+            if proc.returncode == 0 and report:
+                reports.append(parse_report(json.loads(report)))
         self._procs = []
+        self._ready = set()
         return reports
 
 
@@ -326,7 +358,11 @@ def main(argv: list[str] | None = None) -> int:
         calls += 1
         return stopped or (calls % PARENT_CHECK_EVERY == 0 and os.getppid() != parent)
 
-    r = probe(args.cpu, stop)
+    def started() -> None:
+        sys.stdout.write(READY_LINE)
+        sys.stdout.flush()
+
+    r = probe(args.cpu, stop, on_start=started)
     if not stopped:
         return 1  # orphaned: nobody reads the report
     doc = {
