@@ -29,7 +29,6 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from importlib import metadata
 from typing import Any
 
 from . import __version__
@@ -55,6 +54,8 @@ class Plugin:
 
 def plugins() -> list[Plugin]:
     """The installed plug-in subcommands, by name; built-in names cannot be taken over."""
+    from importlib import metadata  # only where plug-ins are looked for: not for a built-in command
+
     found: dict[str, Plugin] = {}
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name not in BUILTIN_COMMANDS and ep.name not in found:
@@ -106,12 +107,10 @@ def _assemble(command: str | None) -> tuple[argparse.ArgumentParser, dict[str, s
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for module in BUILTIN_COMMANDS.values():
         module.add_parser(sub)
-    found = plugins()
-    wanted = [p for p in found if p.name == command]
-    if command in BUILTIN_COMMANDS:
-        wanted = []
-    elif not wanted:
-        wanted = found
+    wanted: list[Plugin] = []
+    if command not in BUILTIN_COMMANDS:
+        found = plugins()
+        wanted = [p for p in found if p.name == command] or found
     unavailable: dict[str, str] = {}
     for plugin in wanted:
         reason = _register(plugin, sub)
