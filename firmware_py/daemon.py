@@ -29,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from . import logsetup
 from .buslink import BusLink, open_bus
 from .config import Config, load_config, replace_bus
 from .errors import TorquecompError
@@ -141,6 +142,7 @@ class Daemon:
             self._move_state(config)
         except TorquecompError as exc:
             log.error("reload refused, keeping the running configuration: %s", exc)
+            logsetup.flush()
             self.notifier.ready(self.status_line())
             return
         old_law, old_state = self._snapshot()
@@ -170,6 +172,7 @@ class Daemon:
             comp.estimator.law.name,
             comp.estimator.c_hat,
         )
+        logsetup.flush()  # our lines before systemd's "Started"/"Reloaded"
         self.notifier.ready(self.status_line())
 
     def _set_priority(self, priority: int) -> None:
@@ -267,6 +270,7 @@ class Daemon:
             self.config.bus.channel,
             self.config.persistence.path if self.persist else "not persisted",
         )
+        logsetup.flush()  # our lines before systemd's "Started"/"Reloaded"
         self.notifier.ready(self.status_line())
         last_state = -1
         try:

@@ -10,6 +10,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from firmware_py import logsetup
 from firmware_py.logsetup import configure_logging, stop_logging
 
 
@@ -88,3 +89,40 @@ def test_configuring_again_drains_the_first_writer(stderr: _Stream) -> None:
     logging.getLogger("torquecomp").info("second")
     stop_logging()
     assert [line.split()[-1] for line in stderr.getvalue().splitlines()] == ["first", "second"]
+
+
+def test_flush_waits_until_the_queued_lines_are_written(stderr: _Stream) -> None:
+    configure_logging("INFO", stderr)
+    stderr.release.clear()
+    for k in range(3):
+        logging.getLogger("torquecomp").info("line %d", k)
+    flushing = threading.Event()
+    seen: list[int] = []
+
+    def ready_notifier() -> None:
+        flushing.set()
+        logsetup.flush()
+        seen.append(len(stderr.getvalue().splitlines()))
+
+    thread = threading.Thread(target=ready_notifier, daemon=True)
+    thread.start()
+    assert flushing.wait(timeout=30.0)
+    stderr.release.set()  # nothing was written before this: a flush that did not wait sees 0 lines
+    thread.join(timeout=30.0)
+    assert seen == [3]
+
+
+def test_a_full_queue_drops_and_counts_instead_of_waiting(
+    stderr: _Stream, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(logsetup, "QUEUE_RECORDS", 5)
+    monkeypatch.setattr(logsetup, "dropped_records", 0)
+    configure_logging("INFO", stderr)
+    stderr.release.clear()
+    for k in range(20):
+        logging.getLogger("torquecomp").info("line %d", k)  # returns although nothing is written
+    dropped = logsetup.dropped_records
+    assert 20 - 5 - 1 <= dropped <= 20 - 5  # the writer may hold one record in write()
+    stderr.release.set()
+    stop_logging()
+    assert len(stderr.getvalue().splitlines()) == 20 - dropped
