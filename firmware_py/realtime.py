@@ -2,7 +2,8 @@
 record of how late its steps woke.
 
 Only the loop's thread is moved: a thread inherits its creator's scheduling, so the daemon starts
-its reader and saver threads before it calls `set_priority`.
+its reader and saver threads before it calls `set_priority`, and a thread the loop's thread
+starts later (a reload's new state saver) calls `leave_realtime` first.
 """
 
 from __future__ import annotations
@@ -63,6 +64,15 @@ def set_priority(priority: int, current: int) -> int:
             return current
         log.info("loop thread back to normal scheduling")
     return 0
+
+
+def leave_realtime() -> None:
+    """Normal scheduling for the calling thread, whatever its creator ran at (no-op if it has)."""
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError) as exc:
+        log.warning("a helper thread could not leave real-time scheduling: %s", exc)
 
 
 @dataclasses.dataclass(slots=True)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .estimator import Estimator
 from .persistence import load_state, save_state
+from .realtime import leave_realtime
 
 log = logging.getLogger("torquecomp")
 
@@ -80,6 +81,7 @@ class StateSaver:
             self._cond.notify()
 
     def _run(self) -> None:
+        leave_realtime()  # started from the loop's thread on a reload: fsync must not outrank the loop
         while True:
             with self._cond:
                 while self._pending is None and not self._stop:
