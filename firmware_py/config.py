@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import TypeVar
 
 from .errors import ConfigError
+from .laws import LAWS
 from .laws.params import LAW_PARAMS, EstimatorParams, LawParams
 from .measurement import QUANTITY_UNITS
 from .vehicle import VehicleParams
@@ -321,8 +322,6 @@ def _build_contract(file: str, table: object) -> ContractConfig:
 
 
 def _build_estimator(file: str, table: object) -> tuple[EstimatorParams, dict[str, LawParams]]:
-    from .laws import LAWS  # the laws' code, only where a configuration is loaded
-
     if not isinstance(table, dict):
         raise ConfigError(file, "estimator", _describe(table), "a table")
     law_tables = {k: v for k, v in table.items() if k in LAW_PARAMS}

@@ -8,8 +8,9 @@ that fsync never delays a step. The loop's thread alone runs at the real-time pr
 
 The clock and the sleep are the daemon's: the monotonic clock and `time.sleep` in service,
 any pair (a clock in s and a sleep that lets it pass) in a test. Every deadline of the loop
-(the grid, the watchdog, the status line, the periodic save, `duration_s`) and the bus link's
-receive times and back-off are read from it.
+(the grid, the watchdog, the status line, the periodic save, `duration_s`), the bus link's
+receive times and its send back-off are read from it; only the reader thread's wait before it
+reopens a lost bus is real time (it must end at once when the daemon stops).
 
 The daemon survives bus faults without exiting (`buslink`); the estimator reports DEGRADED
 while the link is unhealthy. SIGTERM and SIGINT stop it within one period plus the final
@@ -30,20 +31,16 @@ from pathlib import Path
 from typing import Any
 
 from . import logsetup
-from .buslink import BusLink, open_bus
+from .buslink import BusLink
 from .config import Config, load_config, replace_bus
 from .errors import TorquecompError
-from .logsetup import configure_logging
 from .loop import CompensatorLoop, NullSink, Schedule
 from .notify import Notifier
 from .persistence import remove_stale_temporaries
-from .realtime import Timing, enter_realtime, set_priority, share_the_interpreter
+from .realtime import Timing, set_priority, share_the_interpreter
 from .states import EstState
 from .statesaver import StateSaver, restore_state
 from .wiring import Compensator, build_compensator
-
-# Names that are imported from this module; they live in the modules above.
-__all__ = ["BusLink", "Daemon", "StateSaver", "Timing", "configure_logging", "enter_realtime", "open_bus"]
 
 log = logging.getLogger("torquecomp")
 

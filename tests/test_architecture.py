@@ -91,7 +91,6 @@ def test_the_gateway_command_imports_only_firmware() -> None:
     script = Path(sys.executable).parent / "torquecomp"
     assert script.exists(), "the console script is installed with the package"
     imported = _imported([str(script), "run", "--help"])
-    tops = {name.split(".")[0] for name in imported}
     core = _dist_closure({"torquecomp"})
     optional: set[str] = set()
     for extra in metadata.metadata("torquecomp").get_all("Provides-Extra") or []:
@@ -171,8 +170,11 @@ def _imports(name: str, path: Path, modules: dict[str, Path]) -> Iterator[str]:
         for target in targets:
             while target and target not in modules:
                 target = target.rpartition(".")[0]
-            if target and target != name:
-                yield target
+            # importing a.b.c runs a/__init__ and a/b/__init__ first: edges to those packages too
+            while target and target != name:
+                if not name.startswith(target + "."):  # a module's own packages are already running
+                    yield target
+                target = target.rpartition(".")[0]
 
 
 def _import_graph() -> dict[str, set[str]]:

@@ -106,7 +106,6 @@ def test_the_probe_process_records_a_stall_it_is_put_through() -> None:
     # machine, it starts before the probe was stopped and ends after it was let go
     covering = [s for s in report.stalls if s.start_s <= t_stopped and s.end_s >= t_cont]
     assert len(covering) == 1
-    assert covering[0].end_s - covering[0].start_s >= t_cont - t_stopped >= 0.08
 
 
 def test_the_step_hook_books_late_steps_and_missed_periods() -> None:

@@ -100,7 +100,7 @@ def install() -> None:
     )
     script.chmod(0o755)
     CONFDIR.mkdir(parents=True, exist_ok=True)
-    shutil.copy(REPO / "dbc" / "torquecomp.toml", CONFDIR / "torquecomp.toml")  # systemd/torquecomp.toml
+    shutil.copy(REPO / "dbc" / "torquecomp.toml", CONFDIR / "torquecomp.toml")  # as make install does
     shutil.copy(REPO / "dbc" / "torquecomp_p2.dbc", CONFDIR / "torquecomp_p2.dbc")
     shutil.copy(REPO / "systemd" / "torquecomp@.service", "/etc/systemd/system/torquecomp@.service")
     if str(REPO).startswith("/tmp/") or str(dev_site).startswith("/tmp/"):

@@ -11,7 +11,7 @@ from typing import Any
 
 from ..codec import REJECTION_REASONS, FrameCodec
 from ..config import Config
-from ..errors import LogFormatError
+from ..errors import LogFormatError, TorquecompError
 from ..generated import GeneratedSource, source_of
 from ..logs import LogStats, read_frames
 from ..measurement import QUANTITY_UNITS
@@ -20,7 +20,9 @@ from . import add_config_option, config_from
 
 def add_parser(sub: Any) -> None:
     """Register `dbc` and its actions."""
-    parser = sub.add_parser("dbc", help="list, check, or decode a log through the bus contract")
+    parser = sub.add_parser(
+        "dbc", help="list, check, decode a log through the bus contract, or show the code generated from it"
+    )
     actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
 
     p = actions.add_parser("list", help="list the contract's messages and signals, and what each maps to")
@@ -175,8 +177,13 @@ def generated_code(codec: FrameCodec, message: str | None = None) -> list[tuple[
     functions += [tx.encode for tx in codec.tx if message in (None, tx.name)]
     if message is None:
         functions.append(codec.timeout_check)
-    found = [(source_of(f), f) for f in functions]
-    return [(s, f) for s, f in found if s is not None]
+    found = []
+    for function in functions:
+        source = source_of(function)
+        if source is None:  # not compiled through firmware_py.generated: a bug, not a quiet gap
+            raise TorquecompError(f"no generated source registered for {function.__code__.co_filename}")
+        found.append((source, function))
+    return found
 
 
 def _bound_names(function: Any) -> str:

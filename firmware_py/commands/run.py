@@ -34,7 +34,8 @@ def add_parser(sub: Any) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from ..daemon import Daemon, configure_logging
+    from ..daemon import Daemon
+    from ..logsetup import configure_logging
 
     configure_logging(args.log_level)
     overrides = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}

@@ -433,8 +433,8 @@ def link_packets(channel: str) -> int:
 
 def sample_with_daemon_filters(config_path: Path, duration_s: float) -> Sample:
     """Receive for `duration_s` on a bus opened exactly as the daemon opens its own (`open_bus`)."""
+    from firmware_py.buslink import open_bus
     from firmware_py.config import load_config
-    from firmware_py.daemon import open_bus
     from firmware_py.loop import NullSink
     from firmware_py.wiring import build_compensator
 
