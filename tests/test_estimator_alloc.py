@@ -20,6 +20,7 @@ from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.laws.params import EstimatorParams
 from firmware_py.measurement import QUANTITY_UNITS, Measurement
 from firmware_py.states import EstState
+from tests.isolated import in_own_process
 
 FIELDS = (*QUANTITY_UNITS, "t_s")
 #: each frame's receive time before the step, s (different ECUs, different phases)
@@ -41,6 +42,7 @@ def recorded_frames() -> list[list[object]]:
 
 
 @pytest.mark.parametrize("law", [DEFAULT_LAW, PAPER_LAW])
+@in_own_process
 def test_steady_state_step_does_not_allocate(law: str) -> None:
     gc.collect()  # before the warm-up: a collection empties the free lists the steps then refill
     est = Estimator(

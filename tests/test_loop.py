@@ -13,6 +13,7 @@ from firmware_py.loop import CompensatorLoop, NullSink, Schedule, replay_frames
 from firmware_py.replay import RecordingLoop, run_replay
 from firmware_py.wiring import build_compensator
 from tests.conftest import ROOT
+from tests.isolated import in_own_process
 from torquecomp_tools.bench.alloc import AllocationProbe, decode_and_step
 
 
@@ -155,6 +156,7 @@ def _periods(paper_log: str) -> list[list[tuple[float, int, bytes]]]:
     return periods
 
 
+@in_own_process
 def test_steady_state_step_allocates_nothing(shipped_config, paper_log) -> None:
     """100,000 `CompensatorLoop.step` calls (estimator, timeouts, output encoding; decoding excluded).
 
@@ -208,6 +210,7 @@ def test_steady_state_step_allocates_nothing(shipped_config, paper_log) -> None:
     assert peak1 <= peak0, (peak0, peak1)
 
 
+@in_own_process
 def test_decoding_and_stepping_allocate_nothing(shipped_config, paper_log) -> None:
     """18,000 periods of the whole loop: six frames decoded, one step, output frames encoded."""
     periods = _periods(paper_log)
