@@ -79,6 +79,8 @@ class Daemon:
         self.config_path = config_path
         self.notifier = notifier or Notifier()
         self.stop_event = threading.Event()
+        #: Set once the bus is open, the reader runs and READY=1 is sent (for benches and tests).
+        self.running = threading.Event()
         self.reload_requested = threading.Event()
         self._persist_arg = persist
         self.persist = config.persistence.enabled if persist is None else persist
@@ -269,6 +271,7 @@ class Daemon:
         )
         logsetup.flush()  # our lines before systemd's "Started"/"Reloaded"
         self.notifier.ready(self.status_line())
+        self.running.set()
         last_state = -1
         try:
             while not self.stop_event.is_set():

@@ -35,6 +35,7 @@ import can
 from firmware_py.codec import REJECTION_REASONS
 from firmware_py.config import Config, replace_bus
 from firmware_py.daemon import Daemon
+from firmware_py.errors import TorquecompError
 from firmware_py.replay import TRAJECTORY_COLUMNS, RecordingLoop
 from firmware_py.states import EstState
 from firmware_py.wiring import Compensator
@@ -50,6 +51,9 @@ from .machine import CpuSteal, machine_info, save_result, share_text
 FLOOD_FULL_BUS = 0.98  # `flood:LOAD` as a fraction of 1 Mbit/s; 0.98 is about 7,800 frames/s in all
 #: A step that wakes this much after its deadline is late (the jitter target), s.
 LATE_STEP_S = 0.001
+#: How long the bench waits for the daemon to start, and for the frames in flight after the run, s.
+START_TIMEOUT_S = 60.0
+DRAIN_TIMEOUT_S = 10.0
 
 
 class CountingBus:
@@ -115,6 +119,13 @@ class Probe:
             )
 
 
+def _frames_reached(codec: Any) -> int:
+    """Frames that reached the codec (accepted or rejected for a reason), over all its messages."""
+    return sum(
+        row["accepted"] + sum(row[r] for r in REJECTION_REASONS) for row in codec.per_message().values()
+    )
+
+
 def _pct(values: Any, q: float) -> float:
     ordered = sorted(values)
     return ordered[int(q * (len(ordered) - 1))] if ordered else float("nan")
@@ -157,7 +168,8 @@ def run_hil(
             print("bench hil: a stall probe did not start; its CPU is not probed", file=sys.stderr)
     daemon_thread = threading.Thread(target=daemon.run, name="daemon", daemon=True)
     daemon_thread.start()
-    time.sleep(0.3)  # the daemon is up and listening before the first ECU frame
+    if not daemon.running.wait(START_TIMEOUT_S):  # up and listening before the first ECU frame
+        raise TorquecompError(f"bench hil: the daemon did not start within {START_TIMEOUT_S:.0f} s")
     steal = CpuSteal()
     start = time.monotonic()
     if interface == "virtual":
@@ -220,7 +232,16 @@ def run_hil(
                 if int(ident, 16) in mapped:
                     sent[int(ident, 16)] += 1
     elapsed = time.monotonic() - start
-    time.sleep(0.1)  # let the daemon drain what is still queued
+    # let the daemon drain what is still on its way (reader thread, queue, one step): on a busy
+    # machine that takes longer than a period; a frame really lost never arrives
+    codec = daemon.comp.codec
+    mapped_ids = {rx.arbitration_id for rx in codec.rx.values()}
+    drain_end = time.monotonic() + DRAIN_TIMEOUT_S
+    while time.monotonic() < drain_end and _frames_reached(codec) < sum(
+        n for ident, n in sent.items() if ident in mapped_ids
+    ):
+        time.sleep(0.01)
+    time.sleep(2 * daemon.config.loop.period_s)  # the step after the last frame
     daemon.stop_event.set()
     daemon_thread.join(timeout=5.0)
     machine_stalls = None
@@ -236,9 +257,7 @@ def run_hil(
     mapped_sent = sum(
         n for ident, n in sent.items() if any(rx.arbitration_id == ident for rx in codec.rx.values())
     )
-    reached = sum(
-        row["accepted"] + sum(row[r] for r in REJECTION_REASONS) for row in codec.per_message().values()
-    )
+    reached = _frames_reached(codec)
     timing = daemon.timing
     samples = timing.samples[: min(timing.count, len(timing.samples))]
     latencies = probe.latency_s
