@@ -10,6 +10,7 @@ import collections
 import dataclasses
 import itertools
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -358,6 +359,9 @@ def _wait_for(proc: subprocess.Popen[str], text: str, lines: list[str], timeout_
     assert proc.stderr is not None
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        # the deadline holds for a daemon that falls silent too, not only between lines
+        if not select.select([proc.stderr], [], [], max(0.0, deadline - time.monotonic()))[0]:
+            break
         line = proc.stderr.readline()
         if not line:
             break

@@ -21,6 +21,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -175,8 +176,10 @@ def unit() -> UnitRun:
     after_reload = show("ActiveState", "SubState", "MainPID", "NRestarts")
 
     # the daemon hangs: frozen by SIGSTOP, its loop sends no WATCHDOG=1 any more
+    # from this process, and the time taken after it: a kill(1) binary read over the 9p export
+    # would let the guest's clock race on while the daemon still feeds the watchdog
+    os.kill(int(after_reload["MainPID"]), signal.SIGSTOP)
     t_stop = time.clock_gettime(time.CLOCK_MONOTONIC) * 1e6
-    sh("kill", "-STOP", after_reload["MainPID"])
     rig.wait_for(lambda: show("NRestarts")["NRestarts"] == "1", 60, "systemd to restart the hung daemon")
     after = wait_show("the restarted daemon to be ready", 180, ActiveState="active", SubState="running")
     after.update(show("MainPID", "NRestarts", "StatusText"))
