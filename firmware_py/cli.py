@@ -64,8 +64,11 @@ def plugins() -> list[Plugin]:
 
 
 def _command_word(argv: Sequence[str]) -> str | None:
-    """The subcommand named on the command line (its first non-option word), or None."""
+    """The subcommand named on the command line (its first non-option word), or None; None too
+    when the top level's help comes first (`torquecomp -h bench` lists every subcommand)."""
     for word in argv:
+        if word in ("-h", "--help"):
+            return None
         if not word.startswith("-"):
             return word
     return None

@@ -167,6 +167,28 @@ def test_trivial_command_runs_in_the_guest_kernel_with_host_cwd_path_and_vcan0(t
 
 
 @pytest.mark.usefixtures("vm")
+def test_guest_limits_keep_the_host_clock_while_the_guest_clock_races(tmp_path: Path) -> None:
+    """On the virtual clock (`--icount 0`) an idle guest skips ahead: `sleep 600` passes at once.
+    `limits.clock()` read after it must still lie within the host's run, the guest's own wall clock
+    far beyond it: a limit taken on the guest's clock would have expired."""
+    t_before = time.time()
+    r = harness.run_in_vm(
+        f"sleep 600; {sys.executable} -c 'import time; from tools.vm import limits;"
+        ' print("clocks=%.6f %.6f" % (time.time(), limits.clock()))\'',
+        timeout_s=120 * limits.scale(),
+        cwd=REPO,
+        out_dir=tmp_path / "out",
+        icount=0,
+    )
+    t_after = time.time()
+    assert r.completed and r.returncode == 0, r.console + r.stderr
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("clocks="))
+    guest_wall, limit_clock = (float(x) for x in line.split("=")[1].split())
+    assert guest_wall > t_after + 300, (t_after, guest_wall)  # the guest's clock raced through the sleep
+    assert t_before <= limit_clock <= t_after, (t_before, limit_clock, t_after)
+
+
+@pytest.mark.usefixtures("vm")
 def test_failing_command_status_comes_back() -> None:
     r = harness.run_in_vm("echo before; exit 3", timeout_s=90)
     assert r.completed and not r.timed_out
