@@ -9,6 +9,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+#: What a road vehicle's driveline can have, SI units: wide enough for a small car's and a heavy
+#: truck's, narrow enough that a wrong unit (mm for m, rpm for rad/s) or an inf/1e308 is refused
+#: instead of silently freezing the estimator. docs/vehicle.md has the reference values.
+PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
+    "engine_inertia_kg_m2": (0.02, 10.0),
+    "motor_inertia_kg_m2": (0.005, 5.0),
+    "output_shaft_stiffness_nm_per_rad": (50.0, 1e6),
+    "output_shaft_damping_nm_s_per_rad": (0.0, 1e4),
+    "gear_ratios": (0.2, 20.0),
+    "final_drive_ratio": (1.0, 15.0),
+    "wheel_radius_m": (0.15, 1.0),
+}
+
 
 @dataclass(frozen=True, slots=True)
 class VehicleParams:
@@ -37,19 +50,15 @@ class VehicleParams:
     driven_wheels: tuple[str, ...] = ("fl", "fr")
 
     def __post_init__(self) -> None:
-        for name in (
-            "engine_inertia_kg_m2",
-            "motor_inertia_kg_m2",
-            "output_shaft_stiffness_nm_per_rad",
-            "final_drive_ratio",
-            "wheel_radius_m",
-        ):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name}: must be a positive number")
-        if not self.output_shaft_damping_nm_s_per_rad >= 0.0:
-            raise ValueError("output_shaft_damping_nm_s_per_rad: must not be negative")
-        if not self.gear_ratios or not all(r > 0.0 for r in self.gear_ratios):
-            raise ValueError("gear_ratios: must be a non-empty array of positive ratios")
+        for name, (lo, hi) in PLAUSIBLE_RANGES.items():
+            if name == "gear_ratios":
+                continue
+            value = getattr(self, name)
+            if not lo <= value <= hi:  # NaN fails too
+                raise ValueError(f"{name}: must lie in [{lo:g}, {hi:g}] (a road vehicle's), got {value!r}")
+        lo, hi = PLAUSIBLE_RANGES["gear_ratios"]
+        if not self.gear_ratios or not all(lo <= r <= hi for r in self.gear_ratios):
+            raise ValueError(f"gear_ratios: must be a non-empty array of ratios in [{lo:g}, {hi:g}]")
         if not self.driven_wheels or not set(self.driven_wheels) <= {"fl", "fr", "rl", "rr"}:
             raise ValueError('driven_wheels: must be a non-empty subset of "fl", "fr", "rl", "rr"')
 

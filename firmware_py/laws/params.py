@@ -20,6 +20,11 @@ PAPER_LAW = "paper"
 LOCK_DETECTIONS = ("state", "sync", "both", "either")
 
 
+#: The range Ĉ's projection bounds may span: C below 0.2 or above 5 is no engine map's error but a
+#: wrong signal or scale, and bounds beyond them would let such a fault steer Ĉ anywhere.
+C_BOUND_RANGE = (0.2, 5.0)
+
+
 def _positive(name: str, value: float) -> None:
     if not (value > 0.0 and math.isfinite(value)):
         raise ValueError(f"{name}: must be a positive finite number")
@@ -82,8 +87,11 @@ class EstimatorParams:
             raise ValueError("law: must name an adaptive law")
         for name in ("c0", "c_min", "c_max"):
             _positive(name, getattr(self, name))
-        if not self.c_min < self.c_max:
-            raise ValueError("c_min: must be below c_max")
+        lo, hi = C_BOUND_RANGE
+        if not lo <= self.c_min < 1.0:
+            raise ValueError(f"c_min: must lie in [{lo:g}, 1) (a nominal map has C = 1)")
+        if not 1.0 < self.c_max <= hi:
+            raise ValueError(f"c_max: must lie in (1, {hi:g}] (a nominal map has C = 1)")
         if not self.c_min <= self.c0 <= self.c_max:
             raise ValueError(f"c0: must lie in [c_min, c_max] = [{self.c_min}, {self.c_max}]")
         if self.lock_detection not in LOCK_DETECTIONS:
