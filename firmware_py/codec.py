@@ -34,11 +34,10 @@ from .layout import REJECTION_REASONS as REJECTION_REASONS
 from .layout import BitField as BitField
 from .layout import Decoder as Decoder
 from .layout import OutputRecord as OutputRecord
-from .layout import RxField, TimeoutCheck, TxField
+from .layout import RxField, TimeoutCheck, TxField, key_of
 from .layout import RxMessage as RxMessage
 from .layout import TxMessage as TxMessage
 from .layout import find_signal as _find_signal
-from .layout import key_of as key_of
 from .layout import unit_to_si as unit_to_si
 from .measurement import Measurement
 from .vehicle import VehicleParams
@@ -182,10 +181,19 @@ class FrameCodec:
                 "come from its three parts)",
             )
         by_message: dict[str, list[RxField]] = {}
+        sources: dict[tuple[str, str], str] = {}  # (message, signal) -> the input it feeds
         for quantity, ref in inputs.items():
             key = f"contract.inputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)
             signal = self._signal(message, ref.signal, cfg, key)
+            other = sources.setdefault((message.name, signal.name), quantity)
+            if other != quantity:
+                raise ConfigError(
+                    cfg,
+                    key,
+                    f"{message.name}.{signal.name}, which already feeds {other}",
+                    "one input per signal",
+                )
             rule = contract.messages.get(message.name, MessageRule())
             if signal.name in (
                 rule.checksum_signal or contract.checksum_signal,
@@ -222,10 +230,30 @@ class FrameCodec:
 
     def _build_tx(self, dbc: Any, contract: ContractConfig, cfg: str) -> None:
         by_message: dict[str, list[TxField]] = {}
+        targets: dict[tuple[str, str], str] = {}  # (message, signal) -> the output it carries
         for quantity, ref in contract.outputs.items():
             key = f"contract.outputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)
             signal = self._signal(message, ref.signal, cfg, key)
+            frame_key = key_of(message.frame_id, message.is_extended_frame)
+            if frame_key in self.rx:
+                # sending on an input's identifier would feed the compensator its own frames and
+                # forge that input for every other node on the bus
+                raise ConfigError(
+                    cfg,
+                    key,
+                    f"message {message.name} (ID 0x{message.frame_id:X}), the ID of input message "
+                    f"{self.rx[frame_key].name}",
+                    "a message on an ID no input is read from",
+                )
+            other = targets.setdefault((message.name, signal.name), quantity)
+            if other != quantity:
+                raise ConfigError(
+                    cfg,
+                    key,
+                    f"{message.name}.{signal.name}, which already carries {other}",
+                    "one output per signal",
+                )
             if signal.is_float:
                 raise ConfigError(cfg, key, f"floating-point signal {signal.name!r}", "an integer signal")
             unit = {"%": 0.01, "1": 1.0, "Nm": 1.0}.get(ref.unit)

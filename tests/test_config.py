@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -207,3 +208,45 @@ def test_shipped_file_documents_the_defaults(shipped_config) -> None:
         assert shipped_config.law_params[name] == cls(), name
     assert shipped_config.bus == BusConfig()
     assert shipped_config.loop == LoopConfig()
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "key", "found", "expected"),
+    [
+        (  # an output on an input's signal: it would forge ENG_1's speed for every node
+            'c_hat = { message = "TQC_1", signal = "CHat"',
+            'c_hat = { message = "ENG_1", signal = "EngSpeed"',
+            "contract.outputs.c_hat",
+            "the ID of input message ENG_1",
+            "no input is read from",
+        ),
+        (  # two outputs on one signal
+            'state = { message = "TQC_1", signal = "EstState"',
+            'state = { message = "TQC_1", signal = "CHat"',
+            "contract.outputs.state",
+            "TQC_1.CHat, which already carries c_hat",
+            "one output per signal",
+        ),
+        (  # one signal feeding two inputs
+            'engine_running = { message = "ENG_1", signal = "EngRunning"',
+            'engine_running = { message = "ENG_1", signal = "EngSpeed"',
+            "contract.inputs.engine_running",
+            "ENG_1.EngSpeed, which already feeds engine_speed_rad_s",
+            "one input per signal",
+        ),
+    ],
+)
+def test_the_mapping_is_checked_as_a_whole(tmp_path, old, new, key, found, expected) -> None:
+    error = load_error(write_config(tmp_path, old, new))
+    assert error.key == key
+    assert found in error.found
+    assert expected in error.expected
+
+
+def test_an_output_message_at_an_input_id_is_refused(tmp_path) -> None:
+    """A DBC whose TQC_1 sits at ENG_1's ID (0x100) loads in cantools; the contract refuses it."""
+    dbc = tmp_path / "moved.dbc"
+    dbc.write_text(re.sub(r"\b768\b", "256", DBC.read_text()), encoding="ascii")  # 0x300 -> 0x100
+    error = load_error(write_config(tmp_path, dbc=dbc))
+    assert error.key == "contract.outputs.c_hat"
+    assert "message TQC_1 (ID 0x100), the ID of input message ENG_1" in error.found
