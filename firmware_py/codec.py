@@ -145,6 +145,25 @@ class FrameCodec:
         return signal
 
     @staticmethod
+    def _claim(
+        owners: dict[tuple[str, str], str],
+        message: Any,
+        signal: Any,
+        quantity: str,
+        cfg: str,
+        key: str,
+        verb: str,
+        expected: str,
+    ) -> None:
+        """Record `quantity` as the one quantity of `message`.`signal` in `owners`; a second one is
+        a `ConfigError` ("which already <verb> <the first>")."""
+        other = owners.setdefault((message.name, signal.name), quantity)
+        if other != quantity:
+            raise ConfigError(
+                cfg, key, f"{message.name}.{signal.name}, which already {verb} {other}", expected
+            )
+
+    @staticmethod
     def _profile(name: str, cfg: str, key: str) -> IntegrityProfile:
         try:
             return get_profile(name)
@@ -186,14 +205,7 @@ class FrameCodec:
             key = f"contract.inputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)
             signal = self._signal(message, ref.signal, cfg, key)
-            other = sources.setdefault((message.name, signal.name), quantity)
-            if other != quantity:
-                raise ConfigError(
-                    cfg,
-                    key,
-                    f"{message.name}.{signal.name}, which already feeds {other}",
-                    "one input per signal",
-                )
+            self._claim(sources, message, signal, quantity, cfg, key, "feeds", "one input per signal")
             rule = contract.messages.get(message.name, MessageRule())
             if signal.name in (
                 rule.checksum_signal or contract.checksum_signal,
@@ -246,14 +258,7 @@ class FrameCodec:
                     f"{self.rx[frame_key].name}",
                     "a message on an ID no input is read from",
                 )
-            other = targets.setdefault((message.name, signal.name), quantity)
-            if other != quantity:
-                raise ConfigError(
-                    cfg,
-                    key,
-                    f"{message.name}.{signal.name}, which already carries {other}",
-                    "one output per signal",
-                )
+            self._claim(targets, message, signal, quantity, cfg, key, "carries", "one output per signal")
             if signal.is_float:
                 raise ConfigError(cfg, key, f"floating-point signal {signal.name!r}", "an integer signal")
             unit = {"%": 0.01, "1": 1.0, "Nm": 1.0}.get(ref.unit)

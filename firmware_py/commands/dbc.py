@@ -202,12 +202,9 @@ def _show_code(args: argparse.Namespace) -> int:
     code = generated_code(codec, args.message)
     if not code:
         names = [rx.name for rx in codec.rx.values()] + [tx.name for tx in codec.tx]
-        print(
-            f"torquecomp dbc: error: no generated code for message {args.message!r}"
-            f" (the codec reads or sends: {', '.join(names)})",
-            file=sys.stderr,
+        raise TorquecompError(
+            f"no generated code for message {args.message!r} (the codec reads or sends: {', '.join(names)})"
         )
-        return 2
     for i, (generated, function) in enumerate(code):
         if i:
             print()
