@@ -1,4 +1,4 @@
-"""`torquecomp bench`: accuracy, performance and hardware-in-the-loop benches (needs vcan_sim).
+"""`torquecomp bench`: accuracy, performance, hardware-in-the-loop and fault benches (needs vcan_sim).
 
 All benches use the shipped configuration unless `--config` names another; `--json FILE`
 writes the results as one JSON object; `torquecomp bench report` rebuilds the README's
@@ -123,6 +123,24 @@ def add_parser(sub: Any) -> None:
     )
     p.set_defaults(func=_instructions)
 
+    p = actions.add_parser(
+        "faults", help="the fault and attack campaign: each case detected in time or harmless"
+    )
+    add_config_option(p)
+    p.add_argument(
+        "--fd-config",
+        type=Path,
+        metavar="FILE",
+        help="configuration of the authenticated FD contract (default: the shipped torquecomp_fd.toml)",
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--seed", type=int, default=1001, help="first seed (default 1001, never used in tuning)")
+    p.add_argument("--seeds", type=int, default=1, metavar="N", help="run seeds SEED..SEED+N-1 (default 1)")
+    p.add_argument(
+        "--cases", metavar="PATTERN", help="only the cases matching these comma-separated globs ('spoof-*')"
+    )
+    p.set_defaults(func=_faults)
+
     p = actions.add_parser("report", help="rebuild the README's Results section from the benches' JSON files")
     p.add_argument("--results", type=Path, default=Path("results"), metavar="DIR")
     p.add_argument("--readme", type=Path, default=Path("README.md"), metavar="FILE")
@@ -158,6 +176,14 @@ def _instructions(args: argparse.Namespace) -> int:
 
     first = args.first if args.first is not None else (0 if args.log else FIRST_FRAME)
     return main(args.json, args.frames, args.runs, args.mode, args.tree, args.log, first)
+
+
+def _faults(args: argparse.Namespace) -> int:
+    from .faults import main
+
+    if args.seeds < 1:
+        raise SystemExit("torquecomp bench faults: --seeds must be at least 1")
+    return main(config_from(args), args.json, args.seed, args.seeds, args.cases, args.fd_config)
 
 
 def _report(args: argparse.Namespace) -> int:
