@@ -13,12 +13,21 @@ import sys
 import threading
 from collections.abc import Sequence
 from contextlib import ExitStack
+from pathlib import Path
 from types import FrameType
-from typing import NoReturn, TextIO
+from typing import Any, NoReturn, TextIO
 
+from firmware_py.secoc import FRESHNESS_MAX, KeyFileError, load_key
 from vcan_sim.candump import DEFAULT_EPOCH_S
 from vcan_sim.faults import FaultSpecError, parse_faults
-from vcan_sim.frames import ECU_SIGNALS, FramePacker, build_packers, load_database
+from vcan_sim.frames import (
+    ECU_SIGNALS,
+    FRESHNESS_SIGNAL,
+    MAC_SIGNAL,
+    FramePacker,
+    build_packers,
+    load_database,
+)
 from vcan_sim.offline import run_offline
 from vcan_sim.profiles import parse_c_true, parse_grade
 from vcan_sim.scenarios import SCENARIOS, ScenarioConfig, build_simulation, default_duration_s
@@ -41,6 +50,12 @@ Fault specs (repeatable; times in s from the start, windows [T0, T1)):
   silent:MSG:T0-T1          MSG not sent
   flood:LOAD[@T0-T1]        unrelated IDs up to a total bus load LOAD (fraction of 1 Mbit/s)
 MSG: ENG_1 ENG_2 MOT_1 TCU_1 ABS_1 HCU_1.
+
+Contract: --dbc FILE plays another DBC with the same ECU messages, e.g. the CAN FD contract
+torquecomp_p2_fd.dbc (24-byte FD frames, logged as ID##1DATA). --key FILE (32 hex digits or 16
+raw bytes, mode 600) signs every message with SecOcFreshness and SecOcMac (docs/security.md):
+freshness from --freshness-start (default 1) up by one per frame, data ID = the frame ID. Without
+--key those bytes stay zero.
 
 Offline (no --interface): writes --log (candump -L) and/or --truth (CSV) as fast as it can and
 prints the speed to stderr. Live (--interface): plays the frames in real time, logs all traffic.
@@ -97,6 +112,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--channel", default="vcan0", metavar="NAME", help="bus channel and log channel name")
     p.add_argument("--epoch", type=int, default=DEFAULT_EPOCH_S, metavar="S", help="log time of t = 0, s")
+    p.add_argument(
+        "--dbc", default=None, metavar="FILE", help="bus contract to play (default: the installed one)"
+    )
+    p.add_argument(
+        "--key", default=None, metavar="FILE", help="SecOC key file: sign the authenticated messages"
+    )
+    p.add_argument(
+        "--freshness-start",
+        type=int,
+        default=None,
+        metavar="N",
+        help="first freshness value of every signed message (default 1; needs --key)",
+    )
     return p
 
 
@@ -131,10 +159,47 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
         _fail(str(exc))
     if args.interface is None and args.log is None and args.truth is None:
         _fail("nothing to do: give --log and/or --truth (offline) or --interface (live)")
+    if args.freshness_start is not None:
+        if args.key is None:
+            _fail("--freshness-start needs --key")
+        if not 1 <= args.freshness_start <= FRESHNESS_MAX:
+            _fail("--freshness-start must lie in [1, 2**64 - 1]")
+    key = None
+    if args.key is not None:
+        try:
+            key = load_key(args.key)
+        except KeyFileError as exc:
+            _fail(str(exc))
     scenario = ScenarioConfig(args.scenario, duration, c_profile, grade, args.payload_kg, eta)
     burst = None if args.burst_ms is None else args.burst_ms / 1000.0
-    bus = EcuBehaviour(args.seed, args.noise, args.jitter_ms / 1000.0, faults, burst)
+    start = 1 if args.freshness_start is None else args.freshness_start
+    bus = EcuBehaviour(args.seed, args.noise, args.jitter_ms / 1000.0, faults, burst, key, start)
     return scenario, bus, duration
+
+
+def _packers(args: argparse.Namespace) -> dict[str, FramePacker]:
+    """The packers of --dbc (default: the installed contract); a bad DBC is a one-line error."""
+    db: Any = None
+    if args.dbc is None:
+        db = load_database()
+    else:
+        path = Path(args.dbc)
+        if path.exists() and not path.is_file():  # a FIFO would block the load, a device never end it
+            _fail(f"--dbc {args.dbc}: not a regular file")
+        try:
+            db = load_database(path)
+        except OSError as exc:
+            _fail(f"cannot read --dbc {args.dbc}: {exc.strerror or exc}")
+        except Exception as exc:  # cantools raises many unrelated types for bad input
+            text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            _fail(f"--dbc {args.dbc}: not a DBC that cantools loads with strict=True ({text})")
+    try:
+        packers = build_packers(db)
+    except ValueError as exc:
+        _fail(f"--dbc {args.dbc or 'default'}: {exc}")
+    if args.key is not None and not any(p.auth is not None for p in packers.values()):
+        _fail(f"--key: no message of the DBC has both {FRESHNESS_SIGNAL} and {MAC_SIGNAL}")
+    return packers
 
 
 def _open(stack: ExitStack, path: str | None) -> TextIO | None:
@@ -150,8 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
     args = build_parser().parse_args(argv)
     scenario, bus_config, duration = _config(args)
-    db = load_database()
-    packers = build_packers(db)
+    packers = _packers(args)
     sim = build_simulation(scenario)
     with ExitStack() as stack:
         log = _open(stack, args.log)
@@ -202,7 +266,8 @@ def _live(
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
-            bus = can.Bus(interface=args.interface, channel=args.channel, receive_own_messages=False)
+            fd = any(p.is_fd for p in packers.values())
+            bus = can.Bus(interface=args.interface, channel=args.channel, receive_own_messages=False, fd=fd)
         except (can.CanError, OSError, ValueError) as exc:
             _fail(f"cannot open {args.interface} bus {args.channel!r}: {exc}", 1)
         try:

@@ -6,6 +6,11 @@ offset) / scale) exactly as cantools computes it, saturated to the signal's DBC 
 saturates rather than wraps), two's complement for signed signals. The alive counter goes in its
 field and the checksum of the integrity profile (its per-message `checker`) is computed over the frame
 with the checksum field zeroed and written in. A test checks the packing against `cantools` `Message.encode`.
+
+A message with the freshness and MAC signals (`FRESHNESS_SIGNAL`, `MAC_SIGNAL`; the CAN FD contract
+`torquecomp_p2_fd.dbc`) is a secured frame (`firmware_py.secoc.AuthLayout`): the checksum covers the
+authentic part only (freshness and MAC bytes zeroed too), and the packer leaves those bytes zero for
+a `firmware_py.secoc.Signer` to fill (docs/security.md).
 """
 
 from __future__ import annotations
@@ -19,10 +24,17 @@ import cantools
 
 from firmware_py.generated import compile_source
 from firmware_py.integrity import IntegrityProfile, get_profile
+from firmware_py.secoc import AuthLayout
 
 COUNTER_SIGNAL = "AliveCounter"
 CHECKSUM_SIGNAL = "Checksum"
+FRESHNESS_SIGNAL = "SecOcFreshness"
+MAC_SIGNAL = "SecOcMac"
 DEFAULT_PROFILE = "torquecomp-crc8"
+#: CAN FD frames are sent with bit rate switching (the data phase at the higher bit rate, the DBC's
+#: CANFD_BRS 1); their flags as candump writes them after ``##`` (CANFD_BRS = 0x1).
+FD_BITRATE_SWITCH = True
+FD_FLAGS = 0x1 if FD_BITRATE_SWITCH else 0x0
 
 
 def default_dbc_path() -> Path:
@@ -38,14 +50,29 @@ def load_database(path: Path | None = None) -> Any:
 class FramePacker:
     """Packs one message's signals, given in `signal_names` order, into its payload.
 
+    `auth_signals` (freshness, MAC signal names) makes it a secured frame: `auth` is its layout and
+    the two fields are left zero (and out of the checksum) for a `Signer`.
+
     Attributes:
-        name, frame_id, is_extended, length (bytes), cycle_time_s (from GenMsgCycleTime), senders.
+        name, frame_id, is_extended, is_fd, length (bytes), cycle_time_s (from GenMsgCycleTime), senders.
         counter_modulus: number of alive-counter values.
-        keep: bytes mask with 0 bits over the checksum field (for the integrity profile).
+        keep: bytes mask with 0 bits over the checksum field and any freshness and MAC bytes (for the
+            integrity profile).
+        auth: the secured frame's layout, None for a plain frame.
     """
 
-    def __init__(self, message: Any, signal_names: Sequence[str], profile: IntegrityProfile) -> None:
-        if any(s.byte_order != "little_endian" for s in message.signals):
+    def __init__(
+        self,
+        message: Any,
+        signal_names: Sequence[str],
+        profile: IntegrityProfile,
+        auth_signals: tuple[str, str] | None = None,
+    ) -> None:
+        self.auth: AuthLayout | None = None
+        if auth_signals is not None:
+            self.auth = AuthLayout.of(message, *auth_signals)
+        plain = [s for s in message.signals if auth_signals is None or s.name not in auth_signals]
+        if any(s.byte_order != "little_endian" for s in plain):
             raise ValueError(f"{message.name}: only little-endian (Intel) signals are supported")
         by_name = {s.name: s for s in message.signals}
         missing = [n for n in (*signal_names, COUNTER_SIGNAL, CHECKSUM_SIGNAL) if n not in by_name]
@@ -54,6 +81,7 @@ class FramePacker:
         self.name: str = message.name
         self.frame_id: int = message.frame_id
         self.is_extended: bool = message.is_extended_frame
+        self.is_fd: bool = bool(message.is_fd)
         self.length: int = message.length
         if message.cycle_time is None or message.cycle_time <= 0:
             raise ValueError(f"{message.name}: no GenMsgCycleTime")
@@ -74,7 +102,7 @@ class FramePacker:
         if checksum.start % 8 or checksum.length != 8:
             raise ValueError(f"{message.name}: the checksum must be one whole byte")
         self.checksum_byte = checksum.start // 8
-        keep = bytearray(b"\xff" * self.length)
+        keep = bytearray(b"\xff" * self.length if self.auth is None else self.auth.keep_mask())
         keep[self.checksum_byte] = 0
         self.keep = bytes(keep)
         self._pack = self._compile()
@@ -148,9 +176,19 @@ ECU_SIGNALS: dict[str, tuple[str, ...]] = {
 
 
 def build_packers(db: Any, profile_name: str = DEFAULT_PROFILE) -> dict[str, FramePacker]:
-    """A packer for every ECU frame the simulator plays, keyed by message name."""
+    """A packer for every ECU frame the simulator plays, keyed by message name.
+
+    A message with both `FRESHNESS_SIGNAL` and `MAC_SIGNAL` gets a secured frame's packer.
+    ValueError (one line) for a DBC that lacks a message or signal or has an unusable layout.
+    """
     profile = get_profile(profile_name)
     packers = {}
     for name, signals in ECU_SIGNALS.items():
-        packers[name] = FramePacker(db.get_message_by_name(name), signals, profile)
+        try:
+            message = db.get_message_by_name(name)
+        except KeyError:
+            raise ValueError(f"the DBC has no message {name}") from None
+        names = {s.name for s in message.signals}
+        auth = (FRESHNESS_SIGNAL, MAC_SIGNAL) if {FRESHNESS_SIGNAL, MAC_SIGNAL} <= names else None
+        packers[name] = FramePacker(message, signals, profile, auth)
     return packers

@@ -3,7 +3,9 @@
 `LiveRunner` owns no bus and no signal handling, so a bench can run it in a thread next to the
 compensator on one `virtual` bus: give it the bus and a `threading.Event`, call `run()`, set the
 event to stop it. The schedule is absolute (frame k is due at start + its timestamp), so lateness
-does not accumulate; it is measured and reported instead.
+does not accumulate; it is measured and reported instead. A CAN FD message of the contract is sent
+as an FD frame (`is_fd`, bit rate switch as `frames.FD_BITRATE_SWITCH`); the bus must be opened for FD
+(python-can's ``fd=True``) for a SocketCAN link to take it.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ from typing import Any, TextIO
 import can
 
 from vcan_sim.candump import DEFAULT_EPOCH_S, format_line
-from vcan_sim.frames import FramePacker
+from vcan_sim.frames import FD_BITRATE_SWITCH, FD_FLAGS, FramePacker
 from vcan_sim.ideal import TRUTH_COLUMNS, truth_row
+from vcan_sim.offline import format_fd_line
 from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
 
@@ -83,10 +86,21 @@ class LiveRunner:
         self.on_receive = on_receive
         self.clock = clock
         self.stats = LiveStats()
+        self.fd_ids = frozenset(p.frame_id for p in packers.values() if p.is_fd)
 
-    def _log(self, t_s: float, can_id: int, data: bytes, extended: bool = False) -> None:
-        if self.log is not None:
-            self.log.write(format_line(self.epoch_us, round(t_s * 1e6), self.channel, can_id, data, extended))
+    def _log(
+        self, t_s: float, can_id: int, data: bytes, extended: bool = False, fd_flags: int | None = None
+    ) -> None:
+        """One candump -L line; `fd_flags` (BRS 1, ESI 2) makes it a CAN FD frame's."""
+        if self.log is None:
+            return
+        t_us = round(t_s * 1e6)
+        if fd_flags is None:
+            self.log.write(format_line(self.epoch_us, t_us, self.channel, can_id, data, extended))
+        else:
+            self.log.write(
+                format_fd_line(self.epoch_us, t_us, self.channel, can_id, data, fd_flags, extended)
+            )
 
     def _receive_until(self, t0: float, due: float) -> bool:
         """Receive and log frames until `due` (clock time); False if stopped."""
@@ -108,7 +122,10 @@ class LiveRunner:
             if msg is not None and not msg.is_error_frame:
                 cid = msg.arbitration_id
                 self.stats.received[cid] = self.stats.received.get(cid, 0) + 1
-                self._log(clock() - t0, cid, bytes(msg.data), msg.is_extended_id)
+                flags = None
+                if msg.is_fd:
+                    flags = (0x1 if msg.bitrate_switch else 0) | (0x2 if msg.error_state_indicator else 0)
+                self._log(clock() - t0, cid, bytes(msg.data), msg.is_extended_id, flags)
                 if self.on_receive is not None:
                     self.on_receive(msg)
 
@@ -124,6 +141,7 @@ class LiveRunner:
                 truth.write(truth_row(s))
 
         clock = self.clock
+        fd_ids = self.fd_ids
         t0 = clock()
         last_flush = t0
         for t_us, can_id, data in self.stream.frames(self.duration_s, on_tick):
@@ -136,13 +154,22 @@ class LiveRunner:
                 stats.max_lag_s = lag
             if lag > 0.001:
                 stats.late_frames += 1
+            fd = can_id in fd_ids
             try:
-                self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+                self.bus.send(
+                    can.Message(
+                        arbitration_id=can_id,
+                        data=data,
+                        is_extended_id=False,
+                        is_fd=fd,
+                        bitrate_switch=fd and FD_BITRATE_SWITCH,
+                    )
+                )
             except can.CanError:
                 stats.send_errors += 1
                 continue
             stats.sent += 1
-            self._log(now - t0, can_id, data)
+            self._log(now - t0, can_id, data, False, FD_FLAGS if fd else None)
             if self.log is not None and now - last_flush >= 1.0:
                 self.log.flush()  # a log that is at most a second behind if the process dies
                 last_flush = now

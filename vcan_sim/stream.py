@@ -12,6 +12,12 @@ Values. Physical values (DBC units) with optional Gaussian sensor noise of `nois
 torques while it does not turn are sent noise-free (an ECU reports a clean zero). Counters advance
 by the integrity profile's rule per transmission; checksums by the profile.
 
+Authentication. With a key, every secured frame (a packer with an `auth` layout: the CAN FD
+contract) is signed by a `firmware_py.secoc.Signer` of its own, data ID = its arbitration ID &
+0xFFFF, freshness from `freshness_start` up by one per frame: after values, counter and checksum
+(a checksum fault included), before a length fault truncates it; a dropped frame has used its
+freshness, a silent ECU none. Without a key secured frames carry zero freshness and MAC.
+
 Everything random comes from `random.Random` streams seeded from the seed and a purpose name, so a
 seed and the same arguments give the same frames, byte for byte.
 """
@@ -22,8 +28,9 @@ import heapq
 import math
 import random
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from firmware_py.secoc import Signer, default_data_id
 from vcan_sim.faults import BITS_PER_FRAME, BUS_BITRATE_BIT_S, Fault
 from vcan_sim.frames import FramePacker
 from vcan_sim.params import RPM_PER_RAD_S
@@ -48,6 +55,8 @@ class EcuBehaviour:
         faults: faults to inject.
         burst_phase_s: when set, every ECU samples at this phase (rounded to a plant step) with
             one latency: all frames leave in one burst, s (None: a phase and latency per ECU).
+        key: the 16-byte SecOC key signing the secured frames (None: they are not signed).
+        freshness_start: the first freshness value of every secured message.
     """
 
     seed: int = 0
@@ -55,6 +64,8 @@ class EcuBehaviour:
     jitter_s: float = 0.0003
     faults: tuple[Fault, ...] = ()
     burst_phase_s: float | None = None
+    key: bytes | None = field(default=None, repr=False)
+    freshness_start: int = 1
 
 
 def _rng(seed: int, purpose: str) -> random.Random:
@@ -76,6 +87,7 @@ class _Slot:
         "packer",
         "period_steps",
         "phase_steps",
+        "sign",
         "silent",
         "skip",
         "stuck",
@@ -96,6 +108,7 @@ class _Slot:
         self.length: list[Fault] = []
         self.silent: list[Fault] = []
         self.faulty = False
+        self.sign: Callable[[bytearray], None] | None = None
 
 
 class FrameStream:
@@ -115,6 +128,17 @@ class FrameStream:
                 raise ValueError(f"{name}: cycle time is not a whole number of plant steps")
             slot.period_steps = steps
             self.slots[name] = slot
+        #: The signer of each secured message, by name (none without a key).
+        self.signers: dict[str, Signer] = {}
+        if config.key is not None:
+            for name, slot in self.slots.items():
+                auth = slot.packer.auth
+                if auth is not None:
+                    signer = Signer(
+                        config.key, default_data_id(slot.packer.frame_id), auth, config.freshness_start
+                    )
+                    self.signers[name] = signer
+                    slot.sign = signer.sign
         # phases and latencies per ECU, drawn in a fixed order
         timing = _rng(config.seed, "timing")
         by_ecu: dict[str, list[_Slot]] = {}
@@ -253,6 +277,8 @@ class FrameStream:
         data: bytearray = packer.pack(slot.builder(), counter)
         if slot.checksum and any(f.active(t_s) for f in slot.checksum):
             data[packer.checksum_byte] ^= 0xFF
+        if slot.sign is not None:
+            slot.sign(data)
         if slot.length:
             for f in slot.length:
                 if f.active(t_s):
@@ -348,6 +374,8 @@ class FrameStream:
                     counter = next_counter(slot.counter, packer.counter_modulus)
                     slot.counter = counter
                     payload = packer.pack(slot.builder(), counter)
+                    if slot.sign is not None:
+                        slot.sign(payload)
                     ts = t_s + slot.latency_s + jitter * (2.0 * rand() - 1.0)
                     self._seq += 1
                     heappush(heap, (round(ts * 1e6), self._seq, packer.frame_id, bytes(payload)))
