@@ -127,6 +127,7 @@ def _compensator(bus: can.BusABC, stop: threading.Event, seen: list[int]) -> Non
                     "EstState": 1,
                     "EstReason": 4,
                     "Excitation": 0,
+                    "Frozen": 0,
                     "AliveCounter": 0,
                     "Checksum": 0,
                 }

@@ -39,6 +39,9 @@ from vcan_sim.simulation import Simulation
 #: A frame on the bus: (time from the start of the run in µs, arbitration id, payload).
 SimFrame = tuple[int, int, bytes]
 
+#: The compensator's own frames and its command frame (TQC_1/2/3, TQC_CMD): a flood never uses them.
+COMPENSATOR_IDS = (0x300, 0x301, 0x302, 0x310)
+
 SECOND_FRAME_GAP_S = 0.00013
 LATENCY_SPREAD_S = 0.0005
 MS_TO_KMH = 3.6
@@ -177,7 +180,7 @@ class FrameStream:
             }[f.kind].append(f)
             slot.faulty = True
         self._ecu_bits_per_s = sum(BITS_PER_FRAME / p.cycle_time_s for p in packers.values())
-        used = {p.frame_id for p in packers.values()} | {0x300, 0x301}
+        used = {p.frame_id for p in packers.values()} | set(COMPENSATOR_IDS)
         self._flood_ids = [i for i in range(0x010, 0x800) if i not in used]
         self._flood_credit = 0.0
         self._heap: list[tuple[int, int, int, bytes]] = []
