@@ -4,17 +4,22 @@ recomputed here from the contract's definitions, not with the module's own helpe
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import statistics
 from collections import defaultdict
 from pathlib import Path
 
+import can
 import cantools
 import pytest
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
 from firmware_py.integrity import get_profile
+from tests.fakeclock import FakeClock
+from vcan_sim.attack import LiveAttacker, ReplayPlan, SpoofPlan, add_parser, run_args
+from vcan_sim.attack import main as attack_main
 from vcan_sim.attacks import (
     ATTACKER,
     ECU,
@@ -351,3 +356,127 @@ def test_a_command_frame_carries_the_command_and_its_mac() -> None:
 def test_window_must_not_be_empty() -> None:
     with pytest.raises(ValueError):
         Window(2.0, 2.0)
+
+
+# --- the live attacker on python-can's virtual bus ----------------------------------------------------
+
+P = 2.0**-10  # s: the attacker's period; real frames every 10 P (about 10 ms), times exact in binary
+
+
+def _buses(channel: str) -> tuple[can.BusABC, can.BusABC, can.BusABC]:
+    """The real sender's, a watcher's and the attacker's bus on one virtual channel (each hears
+    the others, not itself: receive_own_messages=False)."""
+    return tuple(can.Bus(interface="virtual", channel=channel) for _ in range(3))  # type: ignore[return-value]
+
+
+def _real_eng_frames(n: int) -> list[bytes]:
+    frames = [d for t, c, d in CLEAN if c == ENG.frame_id and t >= 3_000_000]
+    assert all(ENG.value(d, "EngTrqNetNom") > 10.0 for d in frames[:n])
+    return frames[:n]
+
+
+def _play(real: can.BusABC, attacker: LiveAttacker, clock: FakeClock, payloads: list[bytes]) -> None:
+    """The real sender's frames every 10 P on the fake clock, the attacker polled every P/8."""
+    for k, data in enumerate(payloads):
+        while clock.now_s < 10 * P * k:
+            clock.advance(P / 8)
+            attacker.poll(0.0)
+        real.send(can.Message(arbitration_id=ENG.frame_id, data=data, is_extended_id=False))
+        attacker.poll(0.0)
+
+
+def _drain(bus: can.BusABC) -> list[bytes]:
+    out = []
+    while (msg := bus.recv(timeout=0.0)) is not None:
+        out.append(bytes(msg.data))
+    return out
+
+
+def test_the_live_attacker_spoofs_at_ten_times_the_rate_tracking_the_counter() -> None:
+    real, watch, own = _buses("vcan-sim-attack-spoof")
+    try:
+        clock = FakeClock(0.0)
+        forger = Forger(ENG, (("EngTrqNetNom", 2.0),), track_counter=True)
+        attacker = LiveAttacker(own, ENG, SpoofPlan(forger, P), duration_s=10.0, clock=clock.now)
+        payloads = _real_eng_frames(20)
+        _play(real, attacker, clock, payloads)
+        seen = _drain(watch)
+    finally:
+        for bus in (real, watch, own):
+            bus.shutdown()
+    assert attacker.stats.heard == 20
+    assert attacker.stats.sent == 190  # due at P/2 + j P up to the last real frame at 190 P
+    assert len(seen) == 210
+    latest: bytes | None = None
+    counter = -1
+    between = 0
+    for data in seen:
+        assert _crc_ok(CLASSIC, ENG.frame_id, data)
+        c = int(_value(CLASSIC, ENG.frame_id, data, "AliveCounter"))
+        if data in payloads:
+            assert latest is None or between == 10
+            latest, between = data, 0
+        else:
+            assert latest is not None
+            between += 1
+            assert c == (counter + 1) % 16
+            assert _value(CLASSIC, ENG.frame_id, data, "EngTrqNetNom") == pytest.approx(
+                2.0 * _value(CLASSIC, ENG.frame_id, latest, "EngTrqNetNom"), abs=0.051
+            )
+        counter = c
+
+
+def test_the_live_attacker_stops_at_its_frame_budget() -> None:
+    real, watch, own = _buses("vcan-sim-attack-budget")
+    try:
+        clock = FakeClock(0.0)
+        plan = SpoofPlan(Forger(ENG), P)
+        attacker = LiveAttacker(own, ENG, plan, duration_s=10.0, max_frames=7, clock=clock.now)
+        _play(real, attacker, clock, _real_eng_frames(5))
+        assert attacker.done()
+        assert len(_drain(watch)) == 5 + 7
+    finally:
+        for bus in (real, watch, own):
+            bus.shutdown()
+
+
+def test_the_live_attacker_replays_recorded_frames_at_their_spacing() -> None:
+    real, watch, own = _buses("vcan-sim-attack-replay")
+    try:
+        clock = FakeClock(0.0)
+        plan = ReplayPlan(record_s=40 * P, cycle_s=10 * P)  # frames 0-3 recorded
+        attacker = LiveAttacker(own, ENG, plan, duration_s=10.0, clock=clock.now)
+        payloads = _real_eng_frames(12)
+        _play(real, attacker, clock, payloads)
+        seen = _drain(watch)
+    finally:
+        for bus in (real, watch, own):
+            bus.shutdown()
+    # from frame 4's arrival (40 P) on, the recorded frames 0-3 one per 10 P, again after a cycle
+    # (each due as a real frame is: the attacker's poll at that time comes before the real send)
+    r = payloads
+    replayed = [r[0], r[1], r[2], r[3], r[0], r[1], r[2], r[3]]
+    assert seen == [*r[:5], replayed[0], *itertools.chain(*zip(replayed[1:], r[5:], strict=True))]
+    assert attacker.stats.sent == 8
+
+
+def test_the_attack_command_mounts_and_checks_its_options(capsys: pytest.CaptureFixture[str]) -> None:
+    parser = argparse.ArgumentParser(prog="vcan-sim")
+    add_parser(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(
+        ["attack", "--interface", "virtual", "--scale", "EngTrqNetNom=2", "--rate", "10"]
+    )
+    assert args.func is run_args and args.scale == ["EngTrqNetNom=2"] and args.rate == 10.0
+    with pytest.raises(SystemExit) as exc:
+        attack_main(["--interface", "virtual", "--scale", "NoSuchSignal=2"])
+    assert exc.value.code == 2
+    assert "ENG_1 has no signal 'NoSuchSignal'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        attack_main(["--interface", "virtual", "--message", "TQC_9"])
+    assert exc.value.code == 2
+
+
+def test_the_attack_command_runs_on_a_virtual_bus(capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["--interface", "virtual", "--channel", "vcan-sim-attack-cli", "--duration", "0.05", "--fd"]
+    assert attack_main(argv) == 0  # no real sender on the channel: nothing heard, nothing forged
+    assert "heard 0, sent 0" in capsys.readouterr().err

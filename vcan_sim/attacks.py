@@ -24,11 +24,13 @@ classic ECU frames into the FD contract's signed 24-byte frames (what an ECU wit
 that is not the real one (an attacker without the key), tracking the freshness; `Command` puts one
 TQC_CMD frame on the bus, signed with any key and any freshness (a bad MAC, a stale one, or the
 real key: the documented limit). The MAC is the contract's: AES-128-CMAC(key, DataID (2 bytes,
-big-endian) || payload bytes 0-7 || freshness (8 bytes, big-endian)), its 64 most significant bits.
+big-endian) || payload bytes 0-7 || freshness (8 bytes, big-endian)), its 64 most significant bits,
+computed and laid out by the firmware's own `firmware_py.secoc` (the tests check it independently).
 """
 
 from __future__ import annotations
 
+import functools
 import heapq
 import random
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -36,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from firmware_py import secoc
 from firmware_py.integrity import IntegrityProfile, get_profile
 from vcan_sim.stream import SimFrame
 
@@ -49,8 +52,8 @@ CHECKSUM_SIGNAL = "Checksum"
 FRESHNESS_SIGNAL = "SecOcFreshness"
 MAC_SIGNAL = "SecOcMac"
 DEFAULT_PROFILE = "torquecomp-crc8"
-#: Length of the authenticated part of an FD payload (the classic layout), bytes.
-AUTHENTIC_BYTES = 8
+#: Length of a classic payload, bytes (what the FD contract's authentic part carries).
+CLASSIC_BYTES = 8
 
 
 class Transform(Protocol):
@@ -155,13 +158,16 @@ class MessageCoder:
         keep[self.checksum_byte] = 0
         self.freshness_byte = self.mac_byte = -1
         self.authenticated = FRESHNESS_SIGNAL in by_name and MAC_SIGNAL in by_name
+        self.layout: secoc.AuthLayout | None = None
         if self.authenticated:
-            self.freshness_byte = _be64_offset(by_name[FRESHNESS_SIGNAL], self.name)
-            self.mac_byte = _be64_offset(by_name[MAC_SIGNAL], self.name)
-            keep[self.freshness_byte : self.freshness_byte + 8] = bytes(8)
-            keep[self.mac_byte : self.mac_byte + 8] = bytes(8)
+            self.layout = secoc.AuthLayout.of(message, FRESHNESS_SIGNAL, MAC_SIGNAL)
+            if self.layout.mac_bytes != 8:
+                raise ValueError(f"{self.name}: expected a 64-bit MAC")
+            self.freshness_byte = self.layout.freshness_offset
+            self.mac_byte = self.layout.mac_offset
+            keep = bytearray(a & b for a, b in zip(keep, self.layout.keep_mask(), strict=True))
         self.keep = bytes(keep)
-        self.data_id = (self.frame_id & 0xFFFF) if data_id is None else data_id
+        self.data_id = secoc.default_data_id(self.frame_id) if data_id is None else data_id
 
     @property
     def signal_names(self) -> tuple[str, ...]:
@@ -223,38 +229,31 @@ class MessageCoder:
         return int.from_bytes(payload[i : i + 8], "big")
 
     def sign(self, payload: bytes | bytearray, freshness: int, key: bytes) -> bytes:
-        """`payload` (its first 8 bytes, checksum included) with `freshness` and the MAC under `key`."""
+        """`payload` (its authentic part, checksum included) with `freshness` and the MAC under `key`."""
         if not self.authenticated:
             raise ValueError(f"{self.name} is not an authenticated message")
         data = bytearray(payload)
         data[self.freshness_byte : self.freshness_byte + 8] = freshness.to_bytes(8, "big")
-        mac = cmac64(key, self.data_id, bytes(data[:AUTHENTIC_BYTES]), freshness)
+        mac = cmac64(key, self.data_id, bytes(data[: self.freshness_byte]), freshness)
         data[self.mac_byte : self.mac_byte + 8] = mac.to_bytes(8, "big")
         return bytes(data)
 
     def mac_ok(self, payload: bytes | bytearray, key: bytes) -> bool:
         """True when the payload's MAC is the one `key` gives for its contents and freshness."""
         return self.mac(payload) == cmac64(
-            key, self.data_id, bytes(payload[:AUTHENTIC_BYTES]), self.freshness(payload)
+            key, self.data_id, bytes(payload[: self.freshness_byte]), self.freshness(payload)
         )
 
 
-def _be64_offset(signal: Any, message: str) -> int:
-    """Byte offset of a byte-aligned 64-bit big-endian (Motorola) signal, e.g. `71|64@0+` -> 8."""
-    if signal.byte_order != "big_endian" or signal.length != 64 or signal.start % 8 != 7:
-        raise ValueError(f"{message}.{signal.name}: expected a byte-aligned 64-bit big-endian signal")
-    return int(signal.start // 8)
+@functools.lru_cache(maxsize=8)
+def _cmac(key: bytes) -> secoc.Cmac:
+    return secoc.Cmac(key)
 
 
 def cmac64(key: bytes, data_id: int, pdu: bytes, freshness: int) -> int:
     """The contract's truncated MAC: the 64 most significant bits of AES-128-CMAC(key,
-    data ID (2 bytes big-endian) || pdu || freshness (8 bytes big-endian))."""
-    from cryptography.hazmat.primitives.ciphers import algorithms
-    from cryptography.hazmat.primitives.cmac import CMAC
-
-    c = CMAC(algorithms.AES(key))
-    c.update(data_id.to_bytes(2, "big") + pdu + freshness.to_bytes(8, "big"))
-    return int.from_bytes(c.finalize()[:8], "big")
+    data ID (2 bytes big-endian) || pdu || freshness (8 bytes big-endian)), by `firmware_py.secoc`."""
+    return int.from_bytes(_cmac(key).mac(secoc.mac_input(data_id, pdu, freshness))[:8], "big")
 
 
 class Contract:
@@ -598,18 +597,21 @@ class FdSign:
 
     def __call__(self, frames: Iterable[Marked]) -> Iterator[Marked]:
         by_id = self.contract.by_id
-        freshness: dict[int, int] = {}
+        signers: dict[int, secoc.Signer] = {}  # per data ID, as an ECU's SecOC module keeps them
         for t_us, can_id, data, origin in frames:
             coder = by_id.get(can_id)
             if coder is None:
                 yield t_us, can_id, data, origin
                 continue
-            payload = coder.with_checksum(data[:AUTHENTIC_BYTES].ljust(coder.length, b"\0"))
-            if coder.authenticated:
-                f = freshness.get(coder.data_id, self.freshness_start)
-                freshness[coder.data_id] = f + 1
-                payload = coder.sign(payload, f, self.key)
-            yield t_us, can_id, payload, origin
+            payload = bytearray(coder.with_checksum(data[:CLASSIC_BYTES].ljust(coder.length, b"\0")))
+            if coder.layout is not None:
+                signer = signers.get(coder.data_id)
+                if signer is None:
+                    signer = signers[coder.data_id] = secoc.Signer(
+                        self.key, coder.data_id, coder.layout, self.freshness_start
+                    )
+                signer.sign(payload)
+            yield t_us, can_id, bytes(payload), origin
 
 
 @dataclass(frozen=True, slots=True)
