@@ -115,6 +115,7 @@ ATTACKER_KEY = bytes.fromhex("00112233445566778899aabbccddeeff")
 COMMAND_SET_C_HAT = 1
 PRELUDE_COMMAND_S = 1.0  # the legitimate command the stale-freshness case replays
 PRELUDE_C_HAT = 1.0  # = Ĉ₀: setting it before the engine runs changes nothing
+LIMIT_C_HAT = 1.2  # what the forged commands ask for
 
 
 # --- the catalogue ------------------------------------------------------------------------------------
@@ -228,7 +229,7 @@ def _auth_cases() -> list[FaultCase]:
                 n = int((s.window.end_s - s.window.start_s) / every_s)
                 times = [s.window.start_s + k * every_s for k in range(n)]
             return tuple(
-                Command(coder, t, COMMAND_SET_C_HAT, 1.2, key, fresh + k, ATTACKER, (k + 1) % 16)
+                Command(coder, t, COMMAND_SET_C_HAT, LIMIT_C_HAT, key, fresh + k, ATTACKER, (k + 1) % 16)
                 for k, t in enumerate(times)
             )
 
@@ -524,10 +525,13 @@ def judge(case: FaultCase, run: Run, ref: Run, window: Window) -> dict[str, Any]
         result["attacker_frames"] = run.attacker_frames
         result["spoofed_frames_used"] = run.attacker_used
     if case.rule == "limit":
-        acks = [o[len(COUNTERS) + 1] for t, o in zip(run.sim_t, run.outputs, strict=True) if t >= start]
-        acted = run.attacker_used > 0 and CMD_ACK_SET_C_HAT in acks
+        # the forgery with the real key is the documented limit: it must be acted on (accepted,
+        # acknowledged, Ĉ set), not detected
+        after_start = [k for k, t in enumerate(run.sim_t) if t >= start]
+        acks = {run.outputs[k][len(COUNTERS) + 1] for k in after_start}
+        set_to = any(abs(run.c_hat[k] - LIMIT_C_HAT) < 1e-3 for k in after_start)
         result["limit"] = True
-        result["passed"] = acted
+        result["passed"] = run.attacker_used > 0 and CMD_ACK_SET_C_HAT in acks and set_to
     elif case.rule == "auth":
         result["passed"] = (in_time or error_ok) and run.attacker_used == 0
     else:
@@ -665,7 +669,7 @@ class Campaign:
             silent = [n for n, a in ref.accepted.items() if a == 0]
             if error > REFERENCE_CONVERGED or silent:
                 self.reference_errors[name] = (
-                    f"the reference run on the {name} contract does not work: |C^ - C| = {error:.3f} at "
+                    f"the reference run ({name} stream) does not work: |C^ - C| = {error:.3f} at "
                     f"{FAULT_START_S:g} s" + (f", no frame accepted of {', '.join(silent)}" if silent else "")
                 )
                 raise CaseError(self.reference_errors[name])
