@@ -19,7 +19,6 @@ import pytest
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
-import firmware_py.secoc as secoc
 from firmware_py.secoc import (
     ACCEPTED,
     CREDENTIAL_NAME,
@@ -59,6 +58,10 @@ RFC4493_EXAMPLES = [
 KEY = bytes.fromhex("000102030405060708090a0b0c0d0e0f")
 LAYOUT = AuthLayout(8, 8, 8, 16, 8)
 AUTHENTIC = bytes.fromhex("a00f640001000377")
+
+
+def _load(path: Path) -> Any:
+    return cantools.database.load_file(str(path), strict=True)
 
 
 def reference_mac(key: bytes, message: bytes) -> bytes:
@@ -190,14 +193,14 @@ def test_a_frame_of_another_length_fails_the_mac(length: int) -> None:
 
 
 def test_the_mac_is_compared_in_constant_time(monkeypatch: pytest.MonkeyPatch) -> None:
-    calls = []
+    calls: list[tuple[bytes, bytes]] = []
     compare = hmac.compare_digest
 
     def spy(a: Any, b: Any) -> bool:
         calls.append((bytes(a), bytes(b)))
         return compare(a, b)
 
-    monkeypatch.setattr(secoc.hmac, "compare_digest", spy)
+    monkeypatch.setattr(hmac, "compare_digest", spy)  # the module secoc calls it through
     frame = reference_frame(KEY, 0x100, AUTHENTIC, 1)
     assert Verifier(KEY, 0x100, LAYOUT).verify(frame) == ACCEPTED
     assert calls == [(frame[16:], frame[16:])]
@@ -254,7 +257,7 @@ def test_a_longer_mac_and_authentic_part_work_too() -> None:
 
 
 def test_every_message_of_the_fd_contract_has_the_shipped_layout() -> None:
-    db = cantools.database.load_file(str(FD_DBC), strict=True)
+    db = _load(FD_DBC)
     for message in db.messages:
         layout = AuthLayout.of(message, "SecOcFreshness", "SecOcMac")
         assert layout == LAYOUT and layout.frame_bytes == 24, message.name
@@ -262,7 +265,7 @@ def test_every_message_of_the_fd_contract_has_the_shipped_layout() -> None:
 
 
 def test_the_layout_agrees_with_cantools_encoding() -> None:
-    db = cantools.database.load_file(str(FD_DBC), strict=True)
+    db = _load(FD_DBC)
     message = db.get_message_by_name("ENG_1")
     values = {"EngSpeed": 1000, "EngTrqNetNom": 10, "EngRunning": 1, "AliveCounter": 3, "Checksum": 0}
     data = message.encode({**values, "SecOcFreshness": 0x0102030405060708, "SecOcMac": 0x1112131415161718})
@@ -272,7 +275,8 @@ def test_the_layout_agrees_with_cantools_encoding() -> None:
 
 def _message(signals: str, length: int = 24) -> Any:
     text = f'VERSION ""\nNS_ :\nBS_:\nBU_: A B\nBO_ 256 M: {length} A\n{signals}\n'
-    return cantools.database.load_string(text, strict=False).get_message_by_name("M")
+    db: Any = cantools.database.load_string(text, strict=False)
+    return db.get_message_by_name("M")
 
 
 GOOD = (
@@ -346,8 +350,8 @@ def _signal_facts(s: Any) -> tuple[Any, ...]:
 
 
 def test_fd_contract_is_the_classic_one_in_24_byte_fd_frames_plus_tqc_cmd() -> None:
-    fd = cantools.database.load_file(str(FD_DBC), strict=True)
-    classic = cantools.database.load_file(str(CLASSIC_DBC), strict=True)
+    fd = _load(FD_DBC)
+    classic = _load(CLASSIC_DBC)
     for old in classic.messages:
         new = fd.get_message_by_frame_id(old.frame_id)
         assert (new.name, new.length, new.is_fd, new.is_extended_frame) == (old.name, 24, True, False)
