@@ -21,6 +21,7 @@ from __future__ import annotations
 import bisect
 import contextlib
 import fnmatch
+import functools
 import math
 import os
 import subprocess
@@ -350,6 +351,14 @@ class Run:
     accepted: dict[str, int]
 
 
+@functools.lru_cache(maxsize=4)
+def _output_dbc(path: str) -> Any:
+    """The contract's DBC, for reading the output frames (loaded once per file)."""
+    import cantools
+
+    return cantools.database.load_file(path, strict=False)
+
+
 def replay(config: Config, frames: Iterable[Marked], shifts_us: Sequence[int] | None = None) -> Run:
     """Replay marked frames through a fresh compensator, as `torquecomp replay` does.
 
@@ -358,10 +367,7 @@ def replay(config: Config, frames: Iterable[Marked], shifts_us: Sequence[int] | 
     attacker's frame counts as used when its message's accepted count rose by decoding it (for a
     message the codec does not receive as an input, when its decoder returned True).
     """
-    import cantools
-
-    dbc = cantools.database.load_file(str(config.contract.dbc), strict=False)
-    watch = _OutputWatch(dbc)
+    watch = _OutputWatch(_output_dbc(str(config.contract.dbc)))
     comp = build_compensator(with_estimator_overrides(config, None, C0), watch, loop_class=_Recorder)
     loop = comp.loop
     assert isinstance(loop, _Recorder)
