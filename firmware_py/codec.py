@@ -40,6 +40,7 @@ from .layout import TxMessage as TxMessage
 from .layout import find_signal as _find_signal
 from .layout import unit_to_si as unit_to_si
 from .measurement import Measurement
+from .monitor import AUTH_FRESHNESS, AUTH_MAC, COUNTER_INTERLEAVED, COUNTER_TWO_SENDERS, RATE, InputMonitor
 from .vehicle import VehicleParams
 
 #: Quantities a mapping must supply. The nominal net torque may instead come from its three parts.
@@ -97,6 +98,10 @@ class FrameCodec:
         self.all_current = False
         self.all_valid = False
         self.timeout_events = 0
+        #: The gravest distrust at the latest timeout check (an `EstReason` value, 0: none).
+        self.distrust = 0
+        #: Two-sender evidence and failed authentication (`firmware_py.monitor`).
+        self.monitor = InputMonitor(contract)
         cfg = str(dbc_file or contract.dbc)
         self.rx: dict[int, RxMessage] = {}
         self.tx: tuple[TxMessage, ...] = ()
@@ -108,7 +113,15 @@ class FrameCodec:
         #: loop may call it directly and fall back on `unknown_frame` for a missing key).
         self.decoders: dict[int, Decoder] = {}
         for key, rx in self.rx.items():
-            decoder = compile_decoder(rx, self.measurement, self._combine_net)
+            decoder = compile_decoder(
+                rx,
+                self.measurement,
+                self._combine_net,
+                self.monitor,
+                (1.0 + contract.rate_tolerance) / rx.cycle_s,
+                contract.rate_burst_frames + 1.0,  # a burst of that many, and one cycle's jitter
+                watch=contract.monitor_inputs,
+            )
             rx.decode = decoder
             self.decoders[key] = decoder
         #: `check_timeouts` without its call layer (the loop calls it every step).
@@ -367,8 +380,24 @@ class FrameCodec:
             row.update({reason: rx.rejected[i] for i, reason in enumerate(REJECTION_REASONS)})
             row["counter_skips"] = rx.counter_skips
             row["timeouts"] = rx.timeouts
+            row["conflict_episodes"] = rx.distrust_episodes
+            row["evidence_rate"] = rx.evidence[RATE]
+            row["evidence_interleaved"] = rx.evidence[COUNTER_INTERLEAVED]
+            row["evidence_two_senders"] = rx.evidence[COUNTER_TWO_SENDERS]
+            row["auth_mac_failed"] = rx.evidence[AUTH_MAC]
+            row["auth_stale"] = rx.evidence[AUTH_FRESHNESS]
             table[rx.name] = row
         return table
+
+    def restart_inputs(self) -> None:
+        """Forget every message's timing, as after receive times that jumped back: each is stale
+        until its next frame, its counter re-synchronises, its rate and evidence start afresh."""
+        for rx in self._rx_list:
+            rx.fresh = False
+            rx.last_rx_s = -math.inf
+            self.monitor.restart(rx)
+        self.all_fresh = self.all_valid = self.all_current = False
+        self.distrust = 0
 
     def mapped_keys(self) -> tuple[int, ...]:
         """Frame keys of every received message (for kernel filters)."""

@@ -20,14 +20,16 @@ cachegrind (docs/perf.md), since wall-clock time on a shared machine varies by Â
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from .generated import compile_source
 from .integrity import IntegrityProfile, LinearChecksum
+from .layout import AUTH as _AUTH
 from .layout import CHECKSUM as _CHECKSUM
+from .layout import CONFLICT as _CONFLICT
 from .layout import COUNTER as _COUNTER
 from .layout import LENGTH as _LENGTH
 from .layout import NAN as _NAN
@@ -37,6 +39,7 @@ from .layout import Decoder as Decoder  # re-exported: the generated functions' 
 from .layout import Encoder as Encoder
 from .layout import TimeoutCheck as TimeoutCheck
 from .measurement import SAMPLE_TIMES, Measurement
+from .monitor import AUTH_FRESHNESS, AUTH_MAC, COUNTER_INTERLEAVED, COUNTER_TWO_SENDERS, RATE, InputMonitor
 
 
 def _word(big_endian: bool) -> str:
@@ -135,13 +138,34 @@ def syndrome_tables(linear: LinearChecksum, shift: int, mask: int) -> tuple[tupl
     return tuple(tables)
 
 
-def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder:
-    """The decoder of `rx`, writing into `m`; `combine_net` recomputes T'_e_net from its parts."""
+def compile_decoder(
+    rx: RxMessage,
+    m: Measurement,
+    combine_net: bool,
+    monitor: InputMonitor,
+    rate_per_s: float,
+    burst_frames: float,
+    verify: Any = None,
+    watch: bool = True,
+) -> Decoder:
+    """The decoder of `rx`, writing into `m`; `combine_net` recomputes T'_e_net from its parts.
+
+    Every frame that passes the checksum feeds `monitor` (`firmware_py.monitor`): a token bucket
+    filling at `rate_per_s` tokens/s up to `burst_frames`, and the counter patterns of two senders.
+    `verify(data) -> status` (0: authentic and fresh, 1: MAC failed, 2: stale), when given, runs
+    right after the length check, before anything of the payload is read. `watch` False leaves
+    the rate and the counter patterns unwatched."""
     lines = ["def decode(data, t_s):"]
     emit = lines.append
     emit(f"    if len(data) != {rx.length}:")
     emit(f"        rejected[{_LENGTH}] += 1")
     emit("        return False")
+    if verify is not None:
+        emit("    status = verify(data)")
+        emit("    if status:")
+        emit(f"        rejected[{_AUTH}] += 1")
+        emit(f"        auth_failed(rx, t_s, {AUTH_MAC} if status == 1 else {AUTH_FRESHNESS})")
+        emit("        return False")
     emit('    le = from_bytes(data, "little")')
     if rx.needs_be:
         emit('    be = from_bytes(data, "big")')
@@ -163,6 +187,18 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             emit(f"    if {_bits(_word(cf.big_endian), cf.shift, cf.mask)} != {expected}:")
         emit(f"        rejected[{_CHECKSUM}] += 1")
         emit("        return False")
+    if watch:
+        _emit_watch(rx, emit, rate_per_s, burst_frames)
+    if watch or verify is not None:
+        emit("    if t_s < rx.distrust_until_s:")
+        emit(f"        rejected[{_CONFLICT}] += 1")
+        if rx.check_counter and watch:
+            emit("        rx.last_counter = counter")
+        elif rx.check_counter:
+            kf = rx.counter_field
+            assert kf is not None
+            emit(f"        rx.last_counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
+        emit("        return False")
     if rx.check_counter:
         kf = rx.counter_field
         assert kf is not None
@@ -173,8 +209,9 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
             else f"next_counter(last, {rx.counter_modulus})"
         )
         limit = rx.counter_limit
-        emit(f"    counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
-        emit("    last = rx.last_counter")
+        if not watch:
+            emit(f"    counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
+            emit("    last = rx.last_counter")
         emit("    rx.last_counter = counter")
         # the expected successor first (the common case, one branch); an inline successor with a
         # step that is not a multiple of the modulus never equals `last`, another might
@@ -208,6 +245,9 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
         "check": rx.check,
         "next_counter": rx.profile.next_counter,
         "from_bytes": int.from_bytes,  # bound once: the attribute lookup is a tenth of a decode
+        "evidence": monitor.evidence,
+        "auth_failed": monitor.auth_failed,
+        "verify": verify,
     }
     if rx.linear is not None:
         constants.update(zip(_table_names(rx.linear), rx.linear.tables, strict=True))
@@ -291,12 +331,52 @@ def compile_decoder(rx: RxMessage, m: Measurement, combine_net: bool) -> Decoder
     return decoder
 
 
+def _emit_watch(rx: RxMessage, emit: Callable[[str], None], rate_per_s: float, burst_frames: float) -> None:
+    """Emit the input monitor's part of a decoder (`firmware_py.monitor`): the token bucket and,
+    with a counter, its value (`counter`, `last`) and the two senders' counter patterns."""
+    # the rate monitor: one token per frame from a bucket refilled at the tolerated rate
+    emit(f"    tokens = rx.tokens + (t_s - rx.bucket_t_s) * {rate_per_s!r}")
+    emit("    rx.bucket_t_s = t_s")
+    emit(f"    if tokens > {burst_frames!r}:")
+    emit(f"        tokens = {burst_frames!r}")
+    emit("    if tokens < 1.0:  # also NaN")
+    emit("        rx.tokens = 0.0")
+    emit(f"        evidence(rx, t_s, {RATE})")
+    emit("    else:")
+    emit("        rx.tokens = tokens - 1.0")
+    if not rx.check_counter:
+        return
+    kf = rx.counter_field
+    assert kf is not None
+    inline = type(rx.profile).next_counter is IntegrityProfile.next_counter
+
+    def succ(x: str) -> str:
+        return (
+            f"({x} + {rx.profile.counter_step}) % {rx.counter_modulus}"
+            if inline
+            else f"next_counter({x}, {rx.counter_modulus})"
+        )
+
+    emit(f"    counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
+    emit("    last = rx.last_counter")
+    emit("    prev = rx.prev_counter")
+    emit("    rx.prev_counter = last")
+    # the counter patterns of two senders, off the common path (the successor)
+    emit(f"    if last >= 0 and counter != {succ('last')} and prev >= 0:")
+    emit("        if counter == last:")
+    emit(f"            if last == {succ('prev')}:")
+    emit(f"                evidence(rx, t_s, {COUNTER_TWO_SENDERS})")
+    emit(f"        elif counter == {succ('prev')}:")
+    emit(f"            evidence(rx, t_s, {COUNTER_INTERLEAVED})")
+
+
 def compile_timeout_check(messages: Sequence[RxMessage], codec: TimeoutFlags) -> TimeoutCheck:
     """`check(now_s)`: `FrameCodec.check_timeouts` as straight-line code over `messages`, one block
     per message with its late and timeout thresholds (s) and counter limit as literals; it counts
     the events in ``codec.timeout_events`` and sets ``codec.all_fresh``, ``all_valid`` and
-    ``all_current``."""
-    lines = ["def check(now_s):", "    current = fresh = valid = True"]
+    ``all_current``, and ``codec.distrust`` to the gravest `EstReason` value of the messages
+    distrusted at `now_s` (0: none; a distrusted message is not valid)."""
+    lines = ["def check(now_s):", "    current = fresh = valid = True", "    distrust = 0"]
     emit = lines.append
     namespace: dict[str, Any] = {"codec": codec}
     for i, rx in enumerate(messages):
@@ -315,6 +395,11 @@ def compile_timeout_check(messages: Sequence[RxMessage], codec: TimeoutFlags) ->
         emit("        fresh = valid = False")
         emit(f"    elif {r}.counter_fail >= {rx.counter_limit}:")
         emit("        valid = False")
+        emit(f"    if now_s < {r}.distrust_until_s:")
+        emit("        valid = False")
+        emit(f"        if {r}.distrust_reason > distrust:")
+        emit(f"            distrust = {r}.distrust_reason")
+    emit("    codec.distrust = distrust")
     emit("    codec.all_fresh = fresh")
     emit("    codec.all_valid = valid")
     emit("    codec.all_current = current and fresh")

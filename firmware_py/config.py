@@ -43,6 +43,14 @@ OUTPUT_QUANTITIES: dict[str, str] = {
     "timeout_events": "1",
     "overruns": "1",
     "adapt_periods": "1",
+    "frozen": "1",
+    "cmd_ack": "1",
+    "conflict_events": "1",
+    "implausible_events": "1",
+    "outlier_refusals": "1",
+    "auth_failures": "1",
+    "time_jumps": "1",
+    "trust_fault": "1",
 }
 
 
@@ -141,6 +149,23 @@ class ContractConfig:
     late_multiple: float = 2.5
     #: Counter hysteresis: +1 per bad counter, -1 per good one, message invalid at this count.
     counter_fail_limit: int = 5
+    #: Watch every message for a second sender (`firmware_py.monitor`); off only for logs whose
+    #: receive times are not the bus's (resampled or merged), where the rate cannot be judged.
+    monitor_inputs: bool = True
+    #: Input monitoring: a message's frames may arrive this fraction
+    #: faster than its cycle time allows, sustained ...
+    rate_tolerance: float = 0.25
+    #: ... and in bursts of up to this many frames (a reader thread or gateway delayed by this many
+    #: cycles hands them over at once).
+    rate_burst_frames: float = 5.0
+    #: A message is distrusted at this much two-sender evidence (rate excess, interleaved counters,
+    #: a counter repeated after its successor), each event decaying with `conflict_memory_s`.
+    conflict_evidence: float = 3.0
+    #: Time constant of the evidence's decay, s.
+    conflict_memory_s: float = 1.0
+    #: A distrusted message (conflict, failed authentication) stays invalid until this long after
+    #: its latest evidence, s.
+    distrust_quiet_s: float = 2.0
     messages: Mapping[str, MessageRule] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -150,6 +175,15 @@ class ContractConfig:
             raise ValueError("late_multiple: must lie in [1, timeout_multiple] (cycle times)")
         if self.counter_fail_limit < 1:
             raise ValueError("counter_fail_limit: must be at least 1")
+        if not 0.0 <= self.rate_tolerance <= 10.0:
+            raise ValueError("rate_tolerance: must lie in [0, 10] (a fraction of the nominal rate)")
+        if not 1.0 <= self.rate_burst_frames <= 1000.0:
+            raise ValueError("rate_burst_frames: must lie in [1, 1000] (frames)")
+        if not 1.0 <= self.conflict_evidence <= 1000.0:
+            raise ValueError("conflict_evidence: must lie in [1, 1000] (events)")
+        for name in ("conflict_memory_s", "distrust_quiet_s"):
+            if not 0.0 < getattr(self, name) <= 3600.0:
+                raise ValueError(f"{name}: must lie in (0, 3600] s")
 
 
 @dataclass(frozen=True, slots=True)

@@ -6,16 +6,28 @@
 state      when                                                                       reason
 =========  =========================================================================  ============
 INIT       no valid and fresh inputs seen yet since start-up (or `reset`)             STARTUP
-FAULT      a needed input is stale or invalid                                         INPUT_STALE,
-                                                                                      INPUT_INVALID
+FAULT      a needed input is stale or invalid, or distrusted: a message looks sent    INPUT_STALE,
+           by two nodes, failed authentication, or a value failed a plausibility      INPUT_INVALID,
+           check (`distrust`, from the codec and `firmware_py.plausibility`)          INPUT_CONFLICT,
+                                                                                      AUTH_FAILED,
+                                                                                      IMPLAUSIBLE
 DEGRADED   the bus refuses frames (`bus_ok` False); Ĉ held and still sent             BUS_ERROR
+DEGRADED   the law refuses updates after repeated outliers (`Law.suspect`)            OUTLIER
 HOLD       an enable condition fails (`firmware_py.enable`) or the law's excitation   the condition
            figure is below the threshold                                              or LOW_EXCITATION
 ADAPTING   the law updates Ĉ                                                          NONE
 CONVERGED  the law updates Ĉ and judges it settled (uncertainty below the threshold)  NONE
 =========  =========================================================================  ============
 
-Outside ADAPTING and CONVERGED, Ĉ is held bit for bit. Nothing here allocates per step.
+Outside ADAPTING and CONVERGED, Ĉ is held bit for bit. An authenticated command may freeze
+adaptation (state HOLD, reason NONE, `frozen`), unfreeze it, or set Ĉ.
+
+The transmitted Ĉ (`c_hat`) is the law's estimate, except that once a guarded law (`Law.GUARDED`:
+the default law, whose convergence is a statistical judgement) has converged
+(since start-up, `reset`, or a restored state that was converged) it moves no faster than
+`EstimatorParams.slew_rate_per_s`: the first convergence from Ĉ₀ keeps the law's speed, a
+converged estimate cannot be dragged away in seconds by data that passes every check
+(docs/trust.md derives the default). Nothing here allocates per step.
 """
 
 from __future__ import annotations
@@ -37,7 +49,10 @@ _R_INPUT_INVALID = EstReason.INPUT_INVALID
 _R_INPUT_STALE = EstReason.INPUT_STALE
 _R_LOW_EXCITATION = EstReason.LOW_EXCITATION
 _R_NONE = EstReason.NONE
+_R_OUTLIER = EstReason.OUTLIER
 _R_STARTUP = EstReason.STARTUP
+#: Reason members by value (the `distrust` argument is an `EstReason` value).
+_REASONS = tuple(sorted(EstReason, key=int))
 _S_ADAPTING = EstState.ADAPTING
 _S_CONVERGED = EstState.CONVERGED
 _S_DEGRADED = EstState.DEGRADED
@@ -56,16 +71,20 @@ class Estimator:
         excitation: the law's excitation figure in [0, 1].
         adapting_steps: steps in ADAPTING or CONVERGED since start-up or `reset`.
         adapt_periods: the law's count of adaptation periods.
+        frozen: adaptation frozen by command (`freeze`).
         law: the adaptive law; enable: the `EnableLogic`; vehicle, params: the settings.
     """
 
     __slots__ = (
+        "_dt_s",
+        "_slewing",
         "_started",
         "adapt_periods",
         "adapting_steps",
         "c_hat",
         "enable",
         "excitation",
+        "frozen",
         "law",
         "params",
         "reason",
@@ -88,6 +107,9 @@ class Estimator:
 
     def _init_outputs(self) -> None:
         self._started = False
+        self._slewing = self.law.converged and self.law.GUARDED and self.params.slew_rate_per_s > 0.0
+        self._dt_s = 0.0
+        self.frozen = False
         self.state = _S_INIT
         self.reason = _R_STARTUP
         self.c_hat = self.law.c_hat
@@ -109,14 +131,24 @@ class Estimator:
         inputs_fresh: bool,
         bus_ok: bool,
         inputs_current: bool = True,
+        distrust: int = 0,
     ) -> None:
         """One loop period of `dt_s` seconds on the latest measurement `m`.
 
         `inputs_current` False (a message late but not yet timed out) holds Ĉ with reason
         INPUT_STALE in state HOLD: the law would otherwise take a sample it has already used for
-        a new one.
+        a new one. `distrust` (an `EstReason` value, 0: none) puts the state in FAULT with that
+        reason and resets the enable logic's timers, as invalid inputs do.
         """
         law = self.law
+        self._dt_s = dt_s
+        if distrust:
+            self.enable.update(m, dt_s, False, True)  # resets the timers
+            law.step(m, dt_s, False)
+            self.state = _S_FAULT
+            self.reason = _REASONS[distrust]
+            self._publish()
+            return
         if not self._started:
             if inputs_valid and inputs_fresh:
                 self._started = True
@@ -138,12 +170,15 @@ class Estimator:
             law.step(m, dt_s, False)
             self.state = _S_HOLD
             reason = _R_INPUT_STALE
-        elif reason is not _R_NONE:
+        elif reason is not _R_NONE or self.frozen:
             law.step(m, dt_s, False)
             self.state = _S_HOLD
         else:
             law.step(m, dt_s, True)
-            if law.updated:
+            if law.suspect:
+                self.state = _S_DEGRADED
+                reason = _R_OUTLIER
+            elif law.updated:
                 self.state = _S_CONVERGED if law.converged else _S_ADAPTING
                 self.adapting_steps += 1
             else:
@@ -154,16 +189,52 @@ class Estimator:
 
     def _publish(self) -> None:
         law = self.law
-        self.c_hat = law.c_hat
+        c = law.c_hat
+        if self._slewing and not law.updated:
+            c = self.c_hat  # held: the transmitted Ĉ moves only in steps that update
+        elif self._slewing:
+            limit = self.params.slew_rate_per_s * self._dt_s
+            if c > self.c_hat + limit:
+                c = self.c_hat + limit
+            elif c < self.c_hat - limit:
+                c = self.c_hat - limit
+        elif law.converged and law.GUARDED and self.params.slew_rate_per_s > 0.0:
+            self._slewing = True
+        self.c_hat = c
         self.excitation = law.excitation
         self.adapt_periods = law.adapt_periods
 
+    # --- commands and events (not per step) ------------------------------------------------------
+
+    def freeze(self, frozen: bool) -> None:
+        """Freeze (True) or resume (False) adaptation; Ĉ is held while frozen."""
+        self.frozen = frozen
+
+    def set_c_hat(self, c: float) -> None:
+        """Start again from Ĉ = `c` (a command): what was learned is forgotten, the state is kept
+        running; ValueError outside [c_min, c_max]."""
+        self.law.reset(c)
+        self.enable.reset()
+        self.c_hat = self.law.c_hat
+        self._slewing = False
+        self.adapt_periods = self.law.adapt_periods
+
+    def interrupt(self) -> None:
+        """End the current adaptation stretch (the receive times jumped): Ĉ and what was learned
+        are kept; the enable conditions start again."""
+        self.law.interrupt()
+        self.enable.reset()
+
     def export_state(self) -> list[float]:
-        """The law's learned state (Ĉ first), for persistence."""
-        return self.law.export_state()
+        """The law's learned state, for persistence, with the transmitted Ĉ first (what survives a
+        restart is what the bus was told)."""
+        values = self.law.export_state()
+        values[0] = self.c_hat
+        return values
 
     def import_state(self, values: Sequence[float]) -> None:
         """Restore the law's state; ValueError for a wrong length or value (nothing changed then)."""
         self.law.import_state(values)
         self.c_hat = self.law.c_hat
         self.adapt_periods = self.law.adapt_periods
+        self._slewing = self.law.converged and self.law.GUARDED and self.params.slew_rate_per_s > 0.0

@@ -10,14 +10,20 @@ Validity, per received frame, in this order (the first failure rejects the frame
 changes no value):
 
 1. ``length``: the payload length differs from the DBC's.
-2. ``checksum``: the integrity profile's checksum does not match.
-3. ``counter``: the alive counter repeats the previous value (a stuck sender), or the counter
+2. ``auth``: an authenticated message's MAC does not verify or its freshness value is not newer
+   than the newest accepted (`firmware_py.secoc`); the message is then distrusted (below).
+3. ``checksum``: the integrity profile's checksum does not match.
+3. ``conflict``: the message is distrusted (`firmware_py.monitor`): it looks sent by two nodes
+   (a frame rate above its cycle time's, interleaved counter sequences, a counter repeated just
+   after its successor) or it failed authentication, until a quiet time has passed. Every frame
+   that passed the checksum is watched, whatever follows.
+4. ``counter``: the alive counter repeats the previous value (a stuck sender), or the counter
    hysteresis has reached its limit. Hysteresis as opendbc does it: +1 per counter that is not
    the expected successor (capped at the limit), -1 per good one; a single skip (one lost
    frame) is counted in `counter_skips` but the frame is used while the count stays below the
    limit.
-4. ``nan``: a floating-point signal is NaN.
-5. ``range``: a value lies outside its DBC [min, max], or outside the mapping's own SI
+5. ``nan``: a floating-point signal is NaN.
+6. ``range``: a value lies outside its DBC [min, max], or outside the mapping's own SI
    plausibility limits, or outside a lookup table.
 """
 
@@ -35,8 +41,8 @@ from .measurement import INTEGER_QUANTITIES
 from .vehicle import VehicleParams
 
 #: Rejection reasons, in the order they are checked (index = the counter slot in ``rx.rejected``).
-REJECTION_REASONS = ("length", "checksum", "counter", "nan", "range")
-LENGTH, CHECKSUM, COUNTER, NAN, RANGE = range(len(REJECTION_REASONS))
+REJECTION_REASONS = ("length", "auth", "checksum", "conflict", "counter", "nan", "range")
+LENGTH, AUTH, CHECKSUM, CONFLICT, COUNTER, NAN, RANGE = range(len(REJECTION_REASONS))
 
 #: Flag added to a 29-bit identifier to key it apart from an 11-bit one.
 EXTENDED_FLAG = 0x8000_0000
@@ -202,6 +208,7 @@ class RxMessage:
     __slots__ = (
         "accepted",
         "arbitration_id",
+        "bucket_t_s",
         "check",
         "check_checksum",
         "check_counter",
@@ -213,6 +220,13 @@ class RxMessage:
         "counter_skips",
         "cycle_s",
         "decode",
+        "distrust_code",
+        "distrust_episodes",
+        "distrust_reason",
+        "distrust_until_s",
+        "evidence",
+        "evidence_score",
+        "evidence_t_s",
         "fields",
         "fresh",
         "has_net_parts",
@@ -226,11 +240,13 @@ class RxMessage:
         "linear",
         "name",
         "needs_be",
+        "prev_counter",
         "profile",
         "rejected",
         "source",
         "timeout_s",
         "timeouts",
+        "tokens",
     )  # fmt: skip
 
     def __init__(
@@ -277,6 +293,20 @@ class RxMessage:
         self.counter_fail = 0
         self.last_rx_s = -math.inf
         self.fresh = False
+        self.prev_counter = -1  # the counter before `last_counter`
+        # the rate monitor's token bucket (`firmware_py.monitor`): tokens and their time, s
+        self.tokens = 0.0
+        self.bucket_t_s = -math.inf
+        #: Two-sender evidence by kind (`TrustFault` code -> count), its decaying score and time (s).
+        self.evidence = [0] * 8
+        self.evidence_score = 0.0
+        self.evidence_t_s = -math.inf
+        #: Distrusted (inputs invalid) until this time, s; why (an `EstReason` value), by which
+        #: check (a `TrustFault` value); episodes so far.
+        self.distrust_until_s = -math.inf
+        self.distrust_reason = 0
+        self.distrust_code = 0
+        self.distrust_episodes = 0
         #: The generated decoder (set by the codec) and its source.
         self.decode: Decoder | None = None
         self.source = ""
@@ -362,12 +392,21 @@ class OutputRecord:
     timeout_events: float
     overruns: float
     adapt_periods: float
+    frozen: float
+    cmd_ack: float
+    conflict_events: float
+    implausible_events: float
+    outlier_refusals: float
+    auth_failures: float
+    time_jumps: float
+    trust_fault: float
 
 
 class TimeoutFlags(Protocol):
     """What the generated timeout check updates besides the messages (the codec)."""
 
     timeout_events: int
+    distrust: int
     all_fresh: bool
     all_valid: bool
     all_current: bool

@@ -29,12 +29,26 @@ from .candump import MAX_TIMESTAMP_S
 from .codec import FrameCodec
 from .estimator import Estimator
 from .measurement import Measurement
+from .states import EstReason, TrustFault
+
+_IMPLAUSIBLE = int(EstReason.IMPLAUSIBLE)
+_OUTLIER = int(TrustFault.OUTLIER)
+_TIME_BACKWARDS = int(TrustFault.TIME_BACKWARDS)
 
 
 class FrameSink(Protocol):
     """Where output frames go. `send` returns False when the frame could not be sent."""
 
     def send(self, arbitration_id: int, is_extended: bool, data: bytearray, t_s: float) -> bool: ...
+
+
+class PlausibilityCheck(Protocol):
+    """What the loop needs of the plausibility checks (`firmware_py.plausibility`)."""
+
+    events: int
+    fault: int
+
+    def check(self, m: Measurement, t_s: float) -> int: ...
 
 
 class NullSink:
@@ -81,10 +95,22 @@ class CompensatorLoop:
         overruns: periods missed (set by the driver that owns the clock).
         send_failures: output frames the sink refused.
         bus_ok: False while the sink refuses frames (the estimator reports DEGRADED).
+        time_jumps: receive times that went backwards (`time_jump`).
+        trust_events: trust-boundary episodes of every kind so far (distrusted messages,
+            implausible values, outlier holds, time jumps); trust_fault: the `TrustFault` code of
+            the latest; trust_source: the message or the check it came from (for the log).
     """
 
-    def __init__(self, codec: FrameCodec, estimator: Estimator, period_s: float, sink: FrameSink) -> None:
+    def __init__(
+        self,
+        codec: FrameCodec,
+        estimator: Estimator,
+        period_s: float,
+        sink: FrameSink,
+        plausibility: PlausibilityCheck | None = None,
+    ) -> None:
         self.codec = codec
+        self.plausibility = plausibility
         self.estimator = estimator
         self.period_s = period_s
         self.sink = sink
@@ -96,7 +122,18 @@ class CompensatorLoop:
             assert tx.encode is not None  # compiled by the codec
             plan.append((every, tx.encode, tx.arbitration_id, tx.is_extended))
         self._tx_plan = tuple(plan)
-        diagnostic = {"rejected_frames", "timeout_events", "overruns", "adapt_periods"}
+        diagnostic = {
+            "rejected_frames",
+            "timeout_events",
+            "overruns",
+            "adapt_periods",
+            "conflict_events",
+            "implausible_events",
+            "outlier_refusals",
+            "auth_failures",
+            "time_jumps",
+            "trust_fault",
+        }
         carrying = [
             n for tx, n in zip(self.tx, self.tx_every, strict=True) if diagnostic & {f[0] for f in tx.fields}
         ]
@@ -106,6 +143,7 @@ class CompensatorLoop:
         aligned = {q for q, _ in ALIGNED}
         cycles = [rx.cycle_s for rx in codec.rx.values() if any(f.quantity in aligned for f in rx.fields)]
         delay = max(cycles, default=0.0)
+        self._align_delay_s = delay
         self.aligner = SampleAligner(delay, max_span_s=max(0.1, 3.0 * delay))
         self.aligned = Measurement()
         self.steps = 0
@@ -113,6 +151,12 @@ class CompensatorLoop:
         self.send_failures = 0
         self.bus_ok = True
         self.bus_error = False
+        self.time_jumps = 0
+        self.trust_events = 0
+        self.trust_fault = 0
+        self.trust_source = ""
+        self.cmd_ack = 0
+        self._trust_seen = (0, 0, 0, 0)
 
     def receive(self, key: int, data: bytes | bytearray, t_s: float) -> bool:
         """Decode one received frame (see `FrameCodec.decode`). True if accepted."""
@@ -124,6 +168,16 @@ class CompensatorLoop:
         est = self.estimator
         codec.timeout_check(t_s)  # `check_timeouts` without its call layer
         m = codec.measurement
+        distrust = codec.distrust
+        plausibility = self.plausibility
+        if plausibility is not None and plausibility.check(m, t_s) and distrust < _IMPLAUSIBLE:
+            distrust = _IMPLAUSIBLE
+        law = est.law
+        events = codec.monitor.episodes + law.outlier_events + self.time_jumps
+        if plausibility is not None:
+            events += plausibility.events
+        if events != self.trust_events:
+            self._trust_event(events)
         self.aligner.align(m, t_s, self.aligned)
         est.step(
             self.aligned,
@@ -132,6 +186,7 @@ class CompensatorLoop:
             codec.all_fresh,
             self.bus_ok and not self.bus_error,
             codec.all_current,
+            distrust,
         )
         out = codec.outputs
         out.c_hat = est.c_hat
@@ -145,6 +200,15 @@ class CompensatorLoop:
             out.timeout_events = codec.timeout_events
             out.overruns = self.overruns
             out.adapt_periods = est.adapt_periods
+            monitor = codec.monitor
+            out.conflict_events = monitor.conflict_events
+            out.auth_failures = monitor.auth_failures
+            out.implausible_events = plausibility.events if plausibility is not None else 0
+            out.outlier_refusals = est.law.outlier_events
+            out.time_jumps = self.time_jumps
+            out.trust_fault = self.trust_fault
+        out.frozen = est.frozen
+        out.cmd_ack = self.cmd_ack
         sent_ok = True
         send = self.sink.send
         for every, encode, arbitration_id, is_extended in self._tx_plan:
@@ -154,9 +218,44 @@ class CompensatorLoop:
         self.bus_ok = sent_ok
         self.steps = steps + 1
 
+    def _trust_event(self, events: int) -> None:
+        """A new trust-boundary episode (or several) since the last step: which one, for TQC_3
+        and the daemon's log. Runs only when the sum of the episode counters changed."""
+        self.trust_events = events
+        seen = self._trust_seen
+        monitor = self.codec.monitor
+        law = self.estimator.law
+        plausibility = self.plausibility
+        now = (
+            monitor.episodes,
+            plausibility.events if plausibility is not None else 0,
+            law.outlier_events,
+            self.time_jumps,
+        )
+        self._trust_seen = now
+        if now[0] != seen[0]:
+            self.trust_fault, self.trust_source = monitor.last_code, monitor.last_message
+        elif now[1] != seen[1] and plausibility is not None:
+            self.trust_fault, self.trust_source = plausibility.fault, "plausibility"
+        elif now[2] != seen[2]:
+            self.trust_fault, self.trust_source = _OUTLIER, "law"
+        elif now[3] != seen[3]:
+            self.trust_fault, self.trust_source = _TIME_BACKWARDS, "receive times"
+
+    def time_jump(self, t_s: float) -> None:
+        """The receive times went backwards to `t_s` (s): count it, forget every message's timing
+        (`FrameCodec.restart_inputs`) and the aligner's history, and end the adaptation stretch.
+        Ĉ and what was learned are kept."""
+        self.time_jumps += 1
+        self.codec.restart_inputs()
+        self.aligner = SampleAligner(self._align_delay_s, max_span_s=self.aligner.max_span_s)
+        self.estimator.interrupt()
+
 
 #: A gap in a log longer than this, s, jumps the schedule instead of stepping through it.
 MAX_LOG_GAP_S = 5.0
+#: A frame this much earlier than the latest step, s, means the log's time went backwards.
+BACKWARDS_TOLERANCE_S = 0.001
 
 
 def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, bytes]]) -> int:
@@ -164,8 +263,10 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
 
     Steps fall on the grid t0 + k·period, t0 the first frame's time; each step runs
     before the first frame at or after its time is decoded. A gap longer than
-    `MAX_LOG_GAP_S` (or time running backwards by more) steps once past the timeouts
-    and restarts the grid at the next frame, rather than stepping through hours.
+    `MAX_LOG_GAP_S` steps once past the timeouts and restarts the grid at the next frame,
+    rather than stepping through hours. A frame more than `BACKWARDS_TOLERANCE_S` before the
+    latest step means time went backwards: `CompensatorLoop.time_jump` counts it and restarts
+    the inputs and the adaptation stretch, and the grid restarts at that frame.
 
     Raises ValueError for a grid started at a time beyond `MAX_TIMESTAMP_S` (or not finite), where
     adding a period would no longer advance it; the log readers count such frames as malformed.
@@ -183,7 +284,7 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
     t0_s = _grid_start(first[0])
     k = 1
     next_s = t0_s + period
-    early_s = next_s - period - MAX_LOG_GAP_S
+    early_s = next_s - period - BACKWARDS_TOLERANCE_S
     for t_s, key, data in itertools.chain((first,), it):
         if t_s >= next_s:
             if t_s - next_s > MAX_LOG_GAP_S:
@@ -198,12 +299,13 @@ def replay_frames(loop: CompensatorLoop, frames: Iterable[tuple[float, int, byte
                     step(next_s)
                     k += 1
                     next_s = t0_s + k * period
-            early_s = next_s - period - MAX_LOG_GAP_S
+            early_s = next_s - period - BACKWARDS_TOLERANCE_S
         elif t_s < early_s:
+            loop.time_jump(t_s)
             t0_s = _grid_start(t_s)
             k = 1
             next_s = t0_s + period
-            early_s = next_s - period - MAX_LOG_GAP_S
+            early_s = next_s - period - BACKWARDS_TOLERANCE_S
             jumps += 1
         decoder_of(key, unknown)(data, t_s)
     step(next_s)

@@ -152,9 +152,9 @@ class PlausibilityParams:
     engine_motor_filter_s: float = 0.2
     engine_motor_settle_s: float = 0.3
     stuck_time_s: float = 0.5
-    stuck_wheel_reference_rad_s: float = 0.2
+    stuck_wheel_reference_rad_s: float = 0.1
     stuck_engine_reference_rad_s: float = 0.5
-    stuck_shaft_reference_rad_s: float = 0.5
+    stuck_shaft_reference_rad_s: float = 0.1
     stuck_engine_torque_reference_rad_s: float = 20.0
     stuck_motor_torque_reference_rad_s: float = 0.0
 

@@ -6,6 +6,7 @@ an oracle independent of the codec's compiled bit fields.
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 from collections.abc import Callable
@@ -49,6 +50,17 @@ def shipped_config() -> Config:
 @pytest.fixture(scope="session")
 def other_config() -> Config:
     return load_config(OTHER_TOML)
+
+
+def unwatched(config: Config) -> Config:
+    """`config` with the input monitor off (`contract.monitor_inputs`): for tests of the per-frame
+    rules that feed frames at times no sender would (all at once, random counters)."""
+    return dataclasses.replace(config, contract=dataclasses.replace(config.contract, monitor_inputs=False))
+
+
+def unwatched_codec(config: Config) -> FrameCodec:
+    """A codec of `config` with the input monitor off (see `unwatched`)."""
+    return FrameCodec.from_contract(unwatched(config).contract, config.vehicle)
 
 
 @pytest.fixture

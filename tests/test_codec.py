@@ -10,8 +10,9 @@ import cantools
 import pytest
 
 from firmware_py.codec import REJECTION_REASONS, BitField, FrameCodec, key_of
+from firmware_py.layout import CHECKSUM
 from firmware_py.measurement import QUANTITY_UNITS, Measurement
-from tests.conftest import FILES, ROOT
+from tests.conftest import FILES, ROOT, unwatched_codec
 
 RPM = 2 * math.pi / 60
 
@@ -99,6 +100,14 @@ def test_every_output_message_round_trips(codec: FrameCodec) -> None:
         "timeout_events": 7,
         "overruns": 3,
         "adapt_periods": 42,
+        "frozen": 1,
+        "cmd_ack": 9,
+        "conflict_events": 5,
+        "implausible_events": 6,
+        "outlier_refusals": 2,
+        "auth_failures": 4,
+        "time_jumps": 1,
+        "trust_fault": 31,
     }
     for name, v in values.items():
         setattr(out, name, v)
@@ -112,13 +121,25 @@ def test_every_output_message_round_trips(codec: FrameCodec) -> None:
                 assert decoded["EngTrqNetComp"] == pytest.approx(-55.3)
                 assert decoded["EstState"] == 2 and decoded["EstReason"] == 10
                 assert decoded["Excitation"] == pytest.approx(50.0)
-            else:
+                assert decoded["Frozen"] == 1
+            elif tx.name == "TQC_2":
                 assert (
                     decoded["RejectedFrames"],
                     decoded["TimeoutEvents"],
                     decoded["Overruns"],
                     decoded["AdaptPeriods"],
-                ) == (1234, 7, 3, 42)
+                    decoded["CmdAck"],
+                ) == (1234, 7, 3, 42, 9)
+            else:
+                assert tx.name == "TQC_3"
+                assert (
+                    decoded["ConflictEvents"],
+                    decoded["ImplausibleEvents"],
+                    decoded["OutlierRefusals"],
+                    decoded["AuthFailures"],
+                    decoded["TimeJumps"],
+                    decoded["TrustFault"],
+                ) == (5, 6, 2, 4, 1, 31)
             # The checksum verifies through the receiving side's rule, and a decoding codec accepts it.
             keep = b"\xff" * 7 + b"\x00"
             assert tx.profile.checksum(tx.arbitration_id, False, data, keep) == data[7]
@@ -282,7 +303,7 @@ def test_a_late_message_is_not_current_but_still_fresh(codec: FrameCodec, build_
 
 def test_rejection_reasons_are_all_reachable() -> None:
     """Each reason named in REJECTION_REASONS is exercised above; keep the list and the tests in step."""
-    assert REJECTION_REASONS == ("length", "checksum", "counter", "nan", "range")
+    assert REJECTION_REASONS == ("length", "auth", "checksum", "conflict", "counter", "nan", "range")
 
 
 def test_second_vehicle_decodes_the_same_physical_values(
@@ -358,6 +379,7 @@ def test_counter_rule_matches_its_definition_on_random_sequences(
     """The generated decoder's counter check against the rule as the module docstring states it
     (opendbc's hysteresis), over random runs of good, repeated and skipped counters with
     timeouts in between (a timeout forgets the last counter, not the hysteresis)."""
+    codec = unwatched_codec(shipped_config)  # random counters, not a second sender
     limit = shipped_config.contract.counter_fail_limit
     rng = random.Random(7)
     last, fail, skips, rejected = -1, 0, 0, 0
@@ -481,7 +503,7 @@ def test_integer_fields_are_accepted_exactly_up_to_their_dbc_range(
     allow the value."""
     config = request.getfixturevalue(f"{which}_config")
     build = request.getfixturevalue("build_frame" if which == "shipped" else "build_other_frame")
-    codec = FrameCodec.from_contract(config.contract, config.vehicle)
+    codec = unwatched_codec(config)
     counters: dict[str, int] = {}
     tested = 0
     for rx in codec.rx.values():
@@ -524,9 +546,9 @@ def test_value_tables_decode_as_the_arithmetic_does(
 
     config = request.getfixturevalue(f"{which}_config")
     db = request.getfixturevalue("build_frame" if which == "shipped" else "build_other_frame").db
-    tabled = FrameCodec.from_contract(config.contract, config.vehicle)
+    tabled = unwatched_codec(config)
     monkeypatch.setattr(codegen, "TABLE_MAX_BITS", 0)
-    arithmetic = FrameCodec.from_contract(config.contract, config.vehicle)
+    arithmetic = unwatched_codec(config)
     assert "values0[" in next(iter(tabled.rx.values())).source
     assert "values0[" not in next(iter(arithmetic.rx.values())).source
     rng = random.Random(3)
@@ -568,7 +590,8 @@ def test_checksum_acceptance_matches_the_profile_on_random_payloads(
 ) -> None:
     """A payload passes the decoder's checksum test exactly when the integrity profile's own
     checksum of it equals its checksum field (half the payloads carry the right one)."""
-    codec: FrameCodec = request.getfixturevalue(which)
+    config = request.getfixturevalue({"codec": "shipped_config", "other_codec": "other_config"}[which])
+    codec = unwatched_codec(config)  # random payloads, all at one time
     rng = random.Random(17)
     for rx in codec.rx.values():
         cf = rx.checksum_field
@@ -588,8 +611,8 @@ def test_checksum_acceptance_matches_the_profile_on_random_payloads(
             expected = cf.extract(le, be) == rx.profile.checksum(
                 rx.arbitration_id, rx.is_extended, data, rx.keep
             )
-            before = rx.rejected[1]
+            before = rx.rejected[CHECKSUM]
             codec.decode(rx.key, bytes(data), 0.0)
-            assert (rx.rejected[1] == before) == expected, (rx.name, data.hex())
+            assert (rx.rejected[CHECKSUM] == before) == expected, (rx.name, data.hex())
             passed += expected
         assert 1000 < passed < 2000

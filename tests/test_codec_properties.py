@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from firmware_py.codec import REQUIRED_INPUTS, FrameCodec, key_of
 from firmware_py.config import Config, SignalRef
 from firmware_py.measurement import INTEGER_QUANTITIES
+from tests.conftest import unwatched
 
 PROPERTY = settings(
     max_examples=150,
@@ -109,7 +110,7 @@ def _with_valid_checksum(codec: FrameCodec, config: Config, message: Any, payloa
 def test_random_payloads_decode_as_cantools_decodes_them(which: str, request: pytest.FixtureRequest) -> None:
     config: Config = request.getfixturevalue(f"{which}_config")
     db = cantools.database.load_file(str(config.contract.dbc), strict=True)
-    codec = FrameCodec(db, config.contract, config.vehicle)
+    codec = FrameCodec(db, unwatched(config).contract, config.vehicle)  # payloads all at once
     messages = sorted({ref.message for ref in config.contract.inputs.values()})
     counts = {"accepted": 0, "rejected": 0}
 

@@ -160,9 +160,9 @@ def test_sends_output_frames_at_their_cycle_times(tmp_path) -> None:
         peer.shutdown()
     assert daemon.comp.loop.steps == 100 and clock.sleeps == 101  # the last sleep ends the run
     assert clock.now() == pytest.approx(clock.start_s + 1.01)
-    # TQC_1 every 10 ms step, TQC_2 every 100 ms, from the first step on
+    # TQC_1 every 10 ms step, TQC_2 and TQC_3 every 100 ms, from the first step on
     ids = [m.arbitration_id for m in received]
-    assert ids == ([0x300, 0x301] + [0x300] * 9) * 10
+    assert ids == ([0x300, 0x301, 0x302] + [0x300] * 9) * 10
     # With no ECU frames at all the estimator never leaves INIT and holds C^ = c0.
     decoded = daemon.comp.codec.dbc.decode_message(0x300, bytes(received[-1].data))
     assert decoded["EstState"] == "INIT" and decoded["CHat"] == 1.0
@@ -208,8 +208,9 @@ def test_survives_a_full_transmit_queue_and_recovers(tmp_path, caplog, build_fra
     # past a deadline); 6 frames refused where about 66 were due.
     refused_at = [k for k, (a, b) in enumerate(itertools.pairwise([0, *refused]), 1) if b > a]
     assert refused_at == [41, 42, 44, 48, 57, 73] and bus.refused == 6
-    # Sent again from step 106: 200 TQC_1 and 20 TQC_2 due, none of steps 41..105 (65 + 7) sent.
-    assert bus.sent == 220 - 65 - 7
+    # Sent again from step 106: 200 TQC_1, 20 TQC_2 and 20 TQC_3 due, none of steps 41..105
+    # (65 + 7 + 7) sent.
+    assert bus.sent == 240 - 65 - 7 - 7
     # Valid inputs, engine clutch slipping: HOLD. DEGRADED from the step after the first refusal
     # to the step of the first frame sent again (the send comes after the estimator's step).
     assert run_lengths(states) == [("HOLD", 41), ("DEGRADED", 65), ("HOLD", 94)]

@@ -132,7 +132,7 @@ def test_replay_cli_writes_out_dir(tmp_path, paper_log) -> None:
     rows = (out / "trajectory.csv").read_text().splitlines()
     assert rows[0].startswith("t_s,c_hat,compensated_torque_nm") and len(rows) == 6001
     frames = list(read_frames(out / "output.log", LogStats()))
-    assert len(frames) == 6000 + 600  # TQC_1 every 10 ms, TQC_2 every 100 ms
+    assert len(frames) == 6000 + 600 + 600  # TQC_1 every 10 ms, TQC_2 and TQC_3 every 100 ms
     assert abs(float(rows[-1].split(",")[1]) - summary["c_hat_final"]) < 1e-6
 
 

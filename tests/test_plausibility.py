@@ -177,8 +177,8 @@ def test_frozen_driven_wheel_is_stuck(clean: list[Frame]) -> None:
     r = play(alter(clean, "ABS_1", "WhlSpdFL", frozen, FAULT_S))
     assert r.rejected == 0  # every altered frame passed the codec's checks
     t, code = r.first()
-    # found once the others show it 0.2 rad/s (0.24 km/h) off: the speed is held near 50 km/h
-    assert code == TrustFault.STUCK_WHEEL_SPEED and FAULT_S + 0.5 < t < FAULT_S + 6.0
+    # found once the others moved 0.1 rad/s (0.12 km/h) away from it: the speed is held near 50 km/h
+    assert code == TrustFault.STUCK_WHEEL_SPEED and FAULT_S + 0.5 < t < FAULT_S + 3.0
     assert r.count(TrustFault.STUCK_WHEEL_SPEED) > 10
     assert r.trace[-1][1] != 0  # still frozen at the end: the fault holds
 
@@ -297,7 +297,7 @@ def test_frozen_signal_is_stuck(
     r = play(alter(clean, message, signal, frozen, start_s))
     assert r.rejected == 0
     t, first = r.first()
-    assert first == code and start_s + 0.5 < t < start_s + 3.0, (t, first)
+    assert first == code and start_s + 0.3 < t < start_s + 3.0, (t, first)
     assert r.count(code) > 0
 
 

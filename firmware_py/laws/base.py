@@ -70,6 +70,9 @@ class Law:
         updated: True when the latest `step` was allowed to move Ĉ.
         settling: True while the law, though enabled, waits for a transient to ring out (the
             estimator reports CLUTCH_SETTLING then, not LOW_EXCITATION).
+        suspect: True while the law refuses to update after repeated outliers (the estimator
+            reports DEGRADED, OUTLIER); outlier_refusals: samples refused as outliers;
+            outlier_events: times it became suspect (laws without an outlier test keep 0).
         c0, c_min, c_max, excitation_threshold: from `EstimatorParams`.
     """
 
@@ -84,7 +87,10 @@ class Law:
         "converged_uncertainty",
         "excitation",
         "excitation_threshold",
+        "outlier_events",
+        "outlier_refusals",
         "settling",
+        "suspect",
         "updated",
         "vehicle",
     )
@@ -92,6 +98,10 @@ class Law:
     name = "base"
     #: Length of `export_state()`.
     STATE_SIZE = 2
+    #: Whether the estimator limits the transmitted Ĉ's slew rate once this law has converged: for
+    #: a law whose `converged` means "the uncertainty is small" (the paper's law only means "Ĉ
+    #: moved little over a period", which a slew limit would turn into a crawl before C is reached).
+    GUARDED = False
 
     def __init__(
         self, vehicle: VehicleParams, params: Any = None, estimator: EstimatorParams | None = None
@@ -111,6 +121,9 @@ class Law:
         self.adapt_periods = 0
         self.updated = False
         self.settling = False
+        self.suspect = False
+        self.outlier_refusals = 0
+        self.outlier_events = 0
         self._counted = False
 
     # --- interface ------------------------------------------------------------------------------
@@ -132,6 +145,12 @@ class Law:
     def step(self, m: Measurement, dt_s: float, enabled: bool) -> None:
         """One loop period of `dt_s` seconds (ValueError unless positive and finite)."""
         raise NotImplementedError
+
+    def interrupt(self) -> None:
+        """End the current enabled stretch now, as a disabled step would (Ĉ untouched): what was
+        learned before is kept, the next update opens a new stretch (after receive times jumped)."""
+        self._restart()
+        self._hold()
 
     def export_state(self) -> list[float]:
         """The learned state, `STATE_SIZE` floats, Ĉ first (for persistence)."""

@@ -90,6 +90,7 @@ class FilteredRlsLaw(Law):
 
     __slots__ = (
         "_cl",
+        "_converged_once",
         "_cth",
         "_cxm",
         "_cxt",
@@ -106,6 +107,8 @@ class FilteredRlsLaw(Law):
         "_forget_rate",
         "_gain",
         "_gear",
+        "_guard_k2",
+        "_hold_steps",
         "_i_f",
         "_j_engine",
         "_j_input",
@@ -132,6 +135,7 @@ class FilteredRlsLaw(Law):
         "_r_ref",
         "_r_ref_q",
         "_r_ref_q_meas",
+        "_refused",
         "_res_alpha",
         "_rhs_p",
         "_rhs_q",
@@ -156,6 +160,7 @@ class FilteredRlsLaw(Law):
         "_shape2",
         "_steps",
         "_stretch_valid",
+        "_suspect_left",
         "_timing",
         "_timing_alpha",
         "_tm0",
@@ -174,6 +179,7 @@ class FilteredRlsLaw(Law):
 
     name = DEFAULT_LAW
     STATE_SIZE = 7
+    GUARDED = True
 
     def __init__(
         self,
@@ -215,6 +221,10 @@ class FilteredRlsLaw(Law):
         self._d_meas = math.nan
         self._prior_q = 0.0
         self._prior_d = 0.0
+        self._guard_k2 = p.outlier_sigma * p.outlier_sigma
+        self._converged_once = False
+        self._suspect_left = 0
+        self._refused = 0
         self._setup_period(0.01)
         self._clear_stretch()
         self._reset_learning()
@@ -243,6 +253,7 @@ class FilteredRlsLaw(Law):
         self._res_alpha = dt_s / (p.residual_time_s + dt_s)
         self._min_steps = int(p.min_stretch_s / dt_s + 0.5)
         self._settle_steps = int(p.settle_s / dt_s + 0.5)
+        self._hold_steps = max(1, int(p.outlier_hold_s / dt_s + 0.5))
         self._wait = self._settle_steps
         ratios = self.vehicle.gear_ratios
         self._w_ref = 1.0 / self._noise_variance(ratios[(len(ratios) - 1) // 2])
@@ -337,6 +348,7 @@ class FilteredRlsLaw(Law):
         self._steps = 0
         self._stretch_valid = False
         self._exc_power = 0.0
+        self._refused = 0
 
     def _ta(self, m: Measurement) -> float:
         if self.params.use_input_shaft_speed:
@@ -364,6 +376,9 @@ class FilteredRlsLaw(Law):
         self._drift_pending_s = 0.0
         self.delay_s = 0.0
         self.residual = 1.0
+        self._converged_once = False
+        self._suspect_left = 0
+        self.suspect = False
         self._total_from_history()
         self._update_figures()
 
@@ -431,6 +446,9 @@ class FilteredRlsLaw(Law):
             check_dt(dt_s)
             self._dt_checked = dt_s
         self._drift_pending_s += dt_s
+        if self._suspect_left:
+            self._suspect_left -= 1
+            self.suspect = self._suspect_left > 0
         if not enabled:
             if self._running:
                 self._restart()
@@ -449,6 +467,10 @@ class FilteredRlsLaw(Law):
             self._mark(False)
             return
         self.settling = False
+        if self.suspect:
+            self.excitation = 0.0
+            self._mark(False)
+            return
         gear = m.gear
         it = self.vehicle.gear_ratio(gear)
         if dt_s != self._dt:
@@ -526,6 +548,13 @@ class FilteredRlsLaw(Law):
         if self.excitation < self.excitation_threshold:
             self._mark(False)
             return
+        if (
+            self._converged_once
+            and self._stretch_valid
+            and self._guard_k2 > 0.0
+            and self._outlier(phi, z, zeta, g1, g2)
+        ):
+            return
         # weighted sums of the stretch's normal equations (C, δ, β1, β2), optional exponential memory
         lam = 1.0 - self._forget_rate
         w = self._w
@@ -575,7 +604,52 @@ class FilteredRlsLaw(Law):
         self.delay_s = d_new
         self.c_hat = self._project(c_new)
         self._update_figures()
+        if self.converged:
+            self._converged_once = True
         self._mark(True)
+
+    def _outlier(self, phi: float, z: float, zeta: float, g1: float, g2: float) -> bool:
+        """Test this sample against its prediction (the current Ĉ and δ, the stretch's transients
+        at their least-squares values): True if refused. The residual's predicted variance is the
+        residual power's (res/w, at least the sensor noise's) plus Ĉ's uncertainty through φ.
+        Refusals reaching `outlier_limit` in one stretch drop the stretch whole, return Ĉ to the
+        history's solution and make the law suspect for `outlier_hold_s`."""
+        c = self.c_hat
+        d = self.delay_s
+        g11 = self._s_11
+        g12 = self._s_12
+        g22 = self._s_22
+        det_g = g11 * g22 - g12 * g12
+        if not det_g > 0.0:
+            return False
+        v1 = self._s_1z - self._s_p1 * c - self._s_q1 * d
+        v2 = self._s_2z - self._s_p2 * c - self._s_q2 * d
+        e = z - c * phi - d * zeta - ((g22 * v1 - g12 * v2) * g1 + (g11 * v2 - g12 * v1) * g2) / det_g
+        res = self.residual if self.residual > 1.0 else 1.0
+        u = self.uncertainty
+        if not e * e > self._guard_k2 * (res / self._w + phi * phi * u * u):
+            return False
+        self.outlier_refusals += 1
+        self._refused += 1
+        self._mark(False)
+        if self._refused >= self.params.outlier_limit:
+            # the stretch goes, none of it folded in; Ĉ back where the history puts it
+            self._running = False
+            self._gear = 0
+            self._clear_stretch()
+            self._total_from_history()
+            mpp = self._m_pp
+            mpq = self._m_pq
+            mqq = self._m_qq
+            det = mpp * mqq - mpq * mpq
+            if det > 0.0:
+                self.c_hat = self._project((self._rhs_p * mqq - self._rhs_q * mpq) / det)
+                self.delay_s = (self._rhs_q * mpp - self._rhs_p * mpq) / det
+            self._update_figures()
+            self.suspect = True
+            self._suspect_left = self._hold_steps
+            self.outlier_events += 1
+        return True
 
     def _solve_stretch(self) -> bool:
         """History plus the stretch with its two transients eliminated (Schur complement of their
@@ -670,5 +744,8 @@ class FilteredRlsLaw(Law):
         self.adapt_periods = int(periods)
         self.residual = residual
         self.converged = False
+        self._suspect_left = 0
+        self.suspect = False
         self._total_from_history()
         self._update_figures()
+        self._converged_once = self.converged

@@ -66,6 +66,10 @@ class EstimatorParams:
             this; below it Ĉ is held (reason LOW_EXCITATION).
         converged_uncertainty: the state is CONVERGED while the law's estimated standard
             uncertainty of Ĉ is below this, dimensionless.
+        slew_rate_per_s: once the law has converged, the transmitted Ĉ moves at most this much
+            per second, 1/s (0: no limit). The default, 0.001/s, is about three times the fastest
+            change of C a road can cause (air density on a 10 % climb at 108 km/h, docs/trust.md)
+            and bounds what data that passes every check can do to a converged Ĉ to 0.01 in 10 s.
     """
 
     law: str = DEFAULT_LAW
@@ -81,6 +85,7 @@ class EstimatorParams:
     ratio_tolerance_rad_s: float = 5.0
     excitation_threshold: float = 0.1
     converged_uncertainty: float = 0.003
+    slew_rate_per_s: float = 0.001
 
     def __post_init__(self) -> None:
         if not self.law:
@@ -102,6 +107,8 @@ class EstimatorParams:
             _positive(name, getattr(self, name))
         _fraction("excitation_threshold", self.excitation_threshold)
         _positive("converged_uncertainty", self.converged_uncertainty)
+        if not 0.0 <= self.slew_rate_per_s <= 1.0:
+            raise ValueError("slew_rate_per_s: must lie in [0, 1] (1/s; 0: no limit)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,6 +195,12 @@ class FilteredRlsParams:
             J_g/i_t² to the motor side).
         clutch_side_engine_inertia_kg_m2: part of J_e that turns at motor speed when locked (disc
             and damper secondary), kg·m².
+        outlier_sigma: once converged, a sample whose residual (with the current Ĉ, δ and the
+            stretch's transients) exceeds this many of its predicted standard deviations (the
+            residual power's and Ĉ's uncertainty through the regressor) is refused; 0: no test.
+        outlier_limit: this many refusals in one stretch make the law suspect: the stretch is
+            dropped whole (none of its data reaches Ĉ) and the law holds (DEGRADED, OUTLIER) ...
+        outlier_hold_s: ... for this long, s.
     """
 
     bandwidth_hz: float = 2.5
@@ -216,6 +229,9 @@ class FilteredRlsParams:
     mesh_efficiencies: tuple[float, ...] = (0.98, 0.98, 0.98, 0.98, 0.99, 0.98)
     gearset_inertia_kg_m2: float = 0.02
     clutch_side_engine_inertia_kg_m2: float = 0.0
+    outlier_sigma: float = 5.0
+    outlier_limit: int = 10
+    outlier_hold_s: float = 2.0
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.bandwidth_hz <= 10.0:
@@ -248,6 +264,12 @@ class FilteredRlsParams:
             _positive(name, getattr(self, name))
         if not all(0.5 <= eta <= 1.0 for eta in self.mesh_efficiencies):
             raise ValueError("mesh_efficiencies: each must lie in [0.5, 1]")
+        if not (self.outlier_sigma == 0.0 or 2.0 <= self.outlier_sigma <= 100.0):
+            raise ValueError("outlier_sigma: must be 0 (no test) or lie in [2, 100] (standard deviations)")
+        if not 1 <= self.outlier_limit <= 100_000:
+            raise ValueError("outlier_limit: must lie in [1, 100000] (samples)")
+        if not 0.0 <= self.outlier_hold_s <= 3600.0:
+            raise ValueError("outlier_hold_s: must lie in [0, 3600] s")
 
 
 #: A law's own parameters: one of the dataclasses of `LAW_PARAMS`.
