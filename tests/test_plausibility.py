@@ -116,7 +116,7 @@ def alter(
 
 
 def frozen(t: float, value: float, state: dict[str, Any]) -> float:
-    return state.setdefault("value", value)
+    return float(state.setdefault("value", value))
 
 
 def offset(delta: float) -> Callable[[float, float, dict[str, Any]], float]:
