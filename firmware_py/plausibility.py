@@ -200,7 +200,8 @@ class PlausibilityParams:
         torque, ISG torque and motor torque, N·m; the clutch capacities (engine clutch, gearbox
         clutch at the gearbox input), N·m; the torsional damper's stiffness between crank and
         clutch disc, N·m/rad; track, wheelbase and the smallest turning radius of the rear
-        axle's centre, m. `overrides` replace derived fields by name.
+        axle's centre, m. `overrides` set fields by name (a filter time constant given here also
+        scales its twist allowance).
         """
         r = vehicle.wheel_radius_m
         je = vehicle.engine_inertia_kg_m2
@@ -211,8 +212,9 @@ class PlausibilityParams:
         v_c = math.sqrt(mu_g * turn_radius_min_m)
         peak_m_s = v_c * track_m * wheelbase_m**2 / (2.0 * turn_radius_min_m**3)
         input_torque_max = engine_torque_max_nm + motor_torque_max_nm
-        shaft_filter_s = 0.5
-        engine_filter_s = 0.2
+        # the twist allowances follow the filters' time constants, also when those are overridden
+        shaft_filter_s = overrides.get("shaft_wheels_filter_s", 0.5)
+        engine_filter_s = overrides.get("engine_motor_filter_s", 0.2)
         values: dict[str, float] = {
             "wheel_accel_max_rad_s2": RATE_MARGIN * mu_g / r,
             "engine_accel_max_rad_s2": RATE_MARGIN

@@ -454,6 +454,10 @@ def test_derivation_follows_the_vehicle() -> None:
         pytest.approx(a.wheel_accel_max_rad_s2 / 2.0)
     )
     assert PlausibilityParams.for_vehicle(VEHICLE, recovery_s=3.0).recovery_s == 3.0
+    slow = PlausibilityParams.for_vehicle(VEHICLE, shaft_wheels_filter_s=1.0, engine_motor_filter_s=0.4)
+    assert slow.shaft_wheels_twist_rad_s == pytest.approx(a.shaft_wheels_twist_rad_s / 2.0)
+    damper = a.engine_motor_tolerance_rad_s - 0.5
+    assert slow.engine_motor_tolerance_rad_s - 0.5 == pytest.approx(damper / 2.0)
 
 
 @pytest.mark.parametrize(
