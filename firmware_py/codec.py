@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from .codegen import compile_decoder, compile_encoder, compile_timeout_check
-from .config import ContractConfig, MessageRule
+from .config import ContractConfig, MessageRule, SignalRef
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
 from .layout import EXTENDED_FLAG as EXTENDED_FLAG  # re-exported: the layout names the codec's users import
@@ -41,6 +41,7 @@ from .layout import find_signal as _find_signal
 from .layout import unit_to_si as unit_to_si
 from .measurement import Measurement
 from .monitor import AUTH_FRESHNESS, AUTH_MAC, COUNTER_INTERLEAVED, COUNTER_TWO_SENDERS, RATE, InputMonitor
+from .secoc import AuthLayout, KeyFileError, Signer, Verifier, default_data_id, default_key_path, load_key
 from .vehicle import VehicleParams
 
 #: Quantities a mapping must supply. The nominal net torque may instead come from its three parts.
@@ -73,6 +74,40 @@ def load_dbc(path: Path) -> Any:
         ) from None
 
 
+class CommandRecord:
+    """The latest accepted command frame (`contract.commands`): its code (firmware_py.states
+    CmdAck's SET_C_HAT, FREEZE, UNFREEZE), its value (Ĉ for SET_C_HAT) and receive time, s."""
+
+    __slots__ = ("command", "t_s", "value")
+
+    def __init__(self) -> None:
+        self.command = 0.0
+        self.value = 0.0
+        self.t_s = 0.0
+
+
+def load_contract_key(contract: ContractConfig) -> bytes | None:
+    """The SecOC key of `contract.auth` (None without it), from `key_file` or the systemd
+    credential; any problem is a `ConfigError` naming `contract.auth.key_file`."""
+    auth = contract.auth
+    if auth is None:
+        return None
+    path = auth.key_file or default_key_path()
+    if not path:
+        raise ConfigError(
+            str(contract.dbc),
+            "contract.auth.key_file",
+            "no key file (and no $CREDENTIALS_DIRECTORY)",
+            "a key file, or the systemd credential torquecomp-secoc-key (LoadCredential=)",
+        )
+    try:
+        return load_key(path)
+    except KeyFileError as exc:
+        raise ConfigError(
+            str(path), "contract.auth.key_file", str(exc), "a key file only its owner can read"
+        ) from None
+
+
 class FrameCodec:
     """Decodes received frames into `measurement` and encodes the output frames.
 
@@ -88,9 +123,20 @@ class FrameCodec:
     """
 
     def __init__(
-        self, dbc: Any, contract: ContractConfig, vehicle: VehicleParams, dbc_file: str = ""
+        self,
+        dbc: Any,
+        contract: ContractConfig,
+        vehicle: VehicleParams,
+        dbc_file: str = "",
+        key: bytes | None = None,
+        freshness_start: int = 1,
     ) -> None:
+        """`key`: the SecOC key for `contract.auth` (`load_contract_key`); `freshness_start`: the
+        first freshness value of the signed output messages (a gateway: its wall clock in µs, so
+        that a restart never reuses one)."""
         self.dbc = dbc
+        self._key = key
+        self._freshness_start = freshness_start
         self.measurement = Measurement()
         self.outputs = OutputRecord()
         self.unknown_frames = 0
@@ -106,31 +152,53 @@ class FrameCodec:
         self.rx: dict[int, RxMessage] = {}
         self.tx: tuple[TxMessage, ...] = ()
         self._combine_net = "engine_torque_nominal_nm" not in contract.inputs
+        if contract.auth is not None and key is None:
+            raise ConfigError(cfg, "contract.auth", "no key given", "the key of contract.auth.key_file")
+        #: The command message (`contract.commands`), outside the inputs' timeouts; its record.
+        self.command_rx: RxMessage | None = None
+        self.command = CommandRecord()
         self._build_rx(dbc, contract, vehicle, cfg)
         self._build_tx(dbc, contract, cfg)
+        self._build_commands(dbc, contract, vehicle, cfg)
         self._rx_list = tuple(self.rx.values())
+        #: Whether any mapped message is a CAN FD frame (the bus must be opened for FD).
+        self.has_fd = any(
+            bool(getattr(dbc.get_message_by_name(m.name), "is_fd", False)) or m.length > 8
+            for m in (*self.rx.values(), *self.tx, *((self.command_rx,) if self.command_rx else ()))
+        )
+        #: Every received message, the command message too (for the counts).
+        self._reported = self._rx_list + ((self.command_rx,) if self.command_rx is not None else ())
         #: Frame key -> the message's generated decoder (what `decode` dispatches to; a replay
         #: loop may call it directly and fall back on `unknown_frame` for a missing key).
         self.decoders: dict[int, Decoder] = {}
-        for key, rx in self.rx.items():
+        targets: list[tuple[RxMessage, Any, bool]] = [
+            (rx, self.measurement, self._combine_net) for rx in self._rx_list
+        ]
+        if self.command_rx is not None:
+            targets.append((self.command_rx, self.command, False))
+        for rx, target, combine in targets:
             decoder = compile_decoder(
                 rx,
-                self.measurement,
-                self._combine_net,
+                target,
+                combine,
                 self.monitor,
                 (1.0 + contract.rate_tolerance) / rx.cycle_s,
                 contract.rate_burst_frames + 1.0,  # a burst of that many, and one cycle's jitter
+                rx.verifier.verify if rx.verifier is not None else None,
                 watch=contract.monitor_inputs,
             )
             rx.decode = decoder
-            self.decoders[key] = decoder
+            self.decoders[rx.key] = decoder
         #: `check_timeouts` without its call layer (the loop calls it every step).
         self.timeout_check: TimeoutCheck = compile_timeout_check(self._rx_list, self)
 
     @classmethod
-    def from_contract(cls, contract: ContractConfig, vehicle: VehicleParams) -> FrameCodec:
-        """Load the contract's DBC and compile the mapping against it."""
-        return cls(load_dbc(contract.dbc), contract, vehicle, str(contract.dbc))
+    def from_contract(
+        cls, contract: ContractConfig, vehicle: VehicleParams, freshness_start: int = 1
+    ) -> FrameCodec:
+        """Load the contract's DBC (and key, `load_contract_key`) and compile the mapping."""
+        key = load_contract_key(contract)
+        return cls(load_dbc(contract.dbc), contract, vehicle, str(contract.dbc), key, freshness_start)
 
     # -- building ---------------------------------------------------------------------------------------
 
@@ -196,6 +264,23 @@ class FrameCodec:
             )
         return float(message.cycle_time) / 1000.0
 
+    def _auth_layout(self, message: Any, contract: ContractConfig, cfg: str, key: str) -> AuthLayout | None:
+        """The message's authentication layout, or None when it is not authenticated."""
+        auth = contract.auth
+        if auth is None:
+            return None
+        names = {s.name for s in message.signals}
+        if auth.freshness_signal not in names and auth.mac_signal not in names:
+            return None
+        try:
+            return AuthLayout.of(message, auth.freshness_signal, auth.mac_signal)
+        except ValueError as exc:
+            raise ConfigError(cfg, key, f"message {message.name}: {exc}", "an authenticated layout") from None
+
+    def _data_id(self, message: Any, contract: ContractConfig) -> int:
+        rule = contract.messages.get(message.name, MessageRule())
+        return rule.data_id if rule.data_id >= 0 else default_data_id(message.frame_id)
+
     def _build_rx(self, dbc: Any, contract: ContractConfig, vehicle: VehicleParams, cfg: str) -> None:
         inputs = contract.inputs
         missing = [q for q in REQUIRED_INPUTS if q not in inputs]
@@ -243,6 +328,19 @@ class FrameCodec:
             profile_name = rule.profile or contract.profile
             key = f"contract.messages.{name}.profile" if rule.profile else "contract.profile"
             profile = self._profile(profile_name, cfg, key)
+            layout = self._auth_layout(message, contract, cfg, "contract.auth")
+            if contract.auth is not None and layout is None:
+                raise ConfigError(
+                    cfg,
+                    "contract.auth",
+                    f"input message {name} without {contract.auth.freshness_signal} and "
+                    f"{contract.auth.mac_signal}",
+                    "every input message authenticated (or no [contract.auth])",
+                )
+            verifier = None
+            if layout is not None:
+                assert self._key is not None
+                verifier = Verifier(self._key, self._data_id(message, contract), layout)
             rx = RxMessage(
                 message,
                 rule,
@@ -250,6 +348,7 @@ class FrameCodec:
                 profile,
                 fields,
                 self._cycle_s(message, rule, cfg, f"contract.messages.{name}"),
+                verifier,
             )
             self.rx[rx.key] = rx
 
@@ -299,6 +398,11 @@ class FrameCodec:
                 checksum = None
             if not profile.checks_counter:
                 counter = None
+            layout = self._auth_layout(message, contract, cfg, "contract.auth")
+            signer = None
+            if layout is not None and contract.auth is not None and contract.auth.sign_outputs:
+                assert self._key is not None
+                signer = Signer(self._key, self._data_id(message, contract), layout, self._freshness_start)
             tx.append(
                 TxMessage(
                     message,
@@ -307,11 +411,51 @@ class FrameCodec:
                     checksum,
                     counter,
                     self._cycle_s(message, rule, cfg, f"contract.messages.{name}"),
+                    signer,
                 )
             )
         self.tx = tuple(tx)
         for message in self.tx:
             message.encode = compile_encoder(message, self.outputs)
+
+    def _build_commands(self, dbc: Any, contract: ContractConfig, vehicle: VehicleParams, cfg: str) -> None:
+        commands = contract.commands
+        if commands is None:
+            return
+        message = self._message(dbc, commands.message, cfg, "contract.commands.message")
+        frame_key = key_of(message.frame_id, message.is_extended_frame)
+        if frame_key in self.rx or any(tx.arbitration_id == message.frame_id for tx in self.tx):
+            raise ConfigError(
+                cfg,
+                "contract.commands.message",
+                f"message {message.name}, an input's or output's ID",
+                "a message of its own",
+            )
+        layout = self._auth_layout(message, contract, cfg, "contract.commands.message")
+        if layout is None:
+            raise ConfigError(
+                cfg,
+                "contract.commands",
+                f"command message {message.name} without authentication",
+                "[contract.auth] and the message's freshness and MAC signals (commands are accepted "
+                "only when authenticated and fresh)",
+            )
+        fields = []
+        for quantity, signal_name, key in (
+            ("command", commands.command_signal, "contract.commands.command_signal"),
+            ("value", commands.value_signal, "contract.commands.value_signal"),
+        ):
+            signal = self._signal(message, signal_name, cfg, key)
+            fields.append(
+                RxField(quantity, signal, SignalRef(message.name, signal.name), message.length, vehicle)
+            )
+        rule = contract.messages.get(message.name, MessageRule())
+        profile = self._profile(rule.profile or contract.profile, cfg, "contract.profile")
+        assert self._key is not None
+        verifier = Verifier(self._key, self._data_id(message, contract), layout)
+        self.command_rx = RxMessage(
+            message, rule, contract, profile, fields, commands.min_interval_s, verifier
+        )
 
     # -- hot path: decoding ---------------------------------------------------------------------------
 
@@ -357,7 +501,7 @@ class FrameCodec:
     def rejection_counts(self) -> dict[str, int]:
         """Total rejections by reason, plus ``unknown_id`` frames and ``timeout`` events."""
         totals = {reason: 0 for reason in REJECTION_REASONS}
-        for rx in self._rx_list:
+        for rx in self._reported:
             for i, reason in enumerate(REJECTION_REASONS):
                 totals[reason] += rx.rejected[i]
         totals["unknown_id"] = self.unknown_frames
@@ -367,7 +511,7 @@ class FrameCodec:
     def rejected_total(self) -> int:
         """Frames rejected for any reason (unknown identifiers and timeouts excluded)."""
         total = 0
-        for rx in self._rx_list:
+        for rx in self._reported:
             for count in rx.rejected:
                 total += count
         return total
@@ -375,7 +519,7 @@ class FrameCodec:
     def per_message(self) -> Mapping[str, dict[str, int]]:
         """Accepted and rejected counts per received message."""
         table: dict[str, dict[str, int]] = {}
-        for rx in self._rx_list:
+        for rx in self._reported:
             row = {"accepted": rx.accepted}
             row.update({reason: rx.rejected[i] for i, reason in enumerate(REJECTION_REASONS)})
             row["counter_skips"] = rx.counter_skips

@@ -469,6 +469,8 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
             emit(f"        buf[{tx.checksum_byte}] = crc")
         else:
             emit("        insert(buf, checksum_field, crc)")
+    if tx.signer is not None:
+        emit("        sign(buf)  # freshness and MAC, after the checksum (firmware_py.secoc)")
     emit("        return buf")
     emit("    return encode")
     namespace: dict[str, Any] = {
@@ -480,6 +482,7 @@ def compile_encoder(tx: TxMessage, out: OutputRecord) -> Encoder:
         "insert": insert_field,
         "checksum_field": cf,
         "nan": math.nan,
+        "sign": tx.signer.sign if tx.signer is not None else None,
     }
     if linear is not None:
         namespace.update(zip(_table_names(linear), linear.tables, strict=True))

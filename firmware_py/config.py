@@ -25,6 +25,7 @@ from .errors import ConfigError
 from .laws import LAWS
 from .laws.params import LAW_PARAMS, EstimatorParams, LawParams
 from .measurement import QUANTITY_UNITS
+from .plausibility import PlausibilityParams
 from .vehicle import VehicleParams
 
 #: Units a mapped signal may carry in the DBC, with their conversion to SI.
@@ -122,14 +123,55 @@ class MessageRule:
     timeout_multiple: float = 0.0
     #: Cycle time, s, for a message whose DBC has no GenMsgCycleTime; 0 means from the DBC.
     cycle_time_s: float = 0.0
+    #: SecOC data ID of an authenticated message (0-65535); -1: its arbitration ID's low 16 bits.
+    data_id: int = -1
 
     def __post_init__(self) -> None:
+        if not -1 <= self.data_id <= 0xFFFF:
+            raise ValueError("data_id: must lie in [0, 65535] (or -1: from the arbitration ID)")
         if not (self.timeout_multiple == 0.0 or 1.0 <= self.timeout_multiple < math.inf):
             raise ValueError(
                 "timeout_multiple: must be 0 (the contract's) or finite and at least 1 (cycle times)"
             )
         if not 0.0 <= self.cycle_time_s < math.inf:
             raise ValueError("cycle_time_s: must be 0 (from the DBC) or positive and finite (s)")
+
+
+@dataclass(frozen=True, slots=True)
+class AuthConfig:
+    """`[contract.auth]`: authenticate every message that has the freshness and MAC signals
+    (firmware_py.secoc, docs/security.md). The key is never in the configuration, only its file."""
+
+    #: The key file (32 hex digits or 16 bytes, readable by the service's user only); "": the
+    #: systemd credential $CREDENTIALS_DIRECTORY/torquecomp-secoc-key (LoadCredential=).
+    key_file: str = ""
+    freshness_signal: str = "SecOcFreshness"
+    mac_signal: str = "SecOcMac"
+    #: Sign the transmitted messages that have both signals, so that a consumer can verify C^.
+    sign_outputs: bool = True
+
+    def __post_init__(self) -> None:
+        if "\0" in self.key_file:
+            raise ValueError("key_file: must be a path without NUL characters")
+        if not self.freshness_signal or not self.mac_signal:
+            raise ValueError("freshness_signal: and mac_signal must name signals")
+
+
+@dataclass(frozen=True, slots=True)
+class CommandConfig:
+    """`[contract.commands]`: the authenticated command frame (set C^, freeze, unfreeze)."""
+
+    message: str
+    command_signal: str = "Command"
+    value_signal: str = "CHatCmd"
+    #: Shortest interval between command frames, s: a faster sender is a conflict.
+    min_interval_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.message:
+            raise ValueError("message: must name the command message")
+        if not 0.001 <= self.min_interval_s <= 60.0:
+            raise ValueError("min_interval_s: must lie in [0.001, 60] s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,6 +209,10 @@ class ContractConfig:
     #: its latest evidence, s.
     distrust_quiet_s: float = 2.0
     messages: Mapping[str, MessageRule] = field(default_factory=dict)
+    #: Authentication (`[contract.auth]`); None: no message is authenticated.
+    auth: AuthConfig | None = None
+    #: The command frame (`[contract.commands]`); None: no commands.
+    commands: CommandConfig | None = None
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.timeout_multiple < math.inf:
@@ -229,6 +275,9 @@ class Config:
     law_params: Mapping[str, LawParams]  # law name -> its params dataclass
     loop: LoopConfig
     persistence: PersistenceConfig
+    #: The plausibility checks' thresholds (`[plausibility]`: derived from the vehicle, any field
+    #: overridden by name); None when `[plausibility] enabled = false`.
+    plausibility: PlausibilityParams | None = None
 
 
 T = TypeVar("T")
@@ -349,9 +398,26 @@ def _build_contract(file: str, table: object) -> ContractConfig:
         name: build_dataclass(MessageRule, rule, file, f"contract.messages.{name}")
         for name, rule in rules_table.items()
     }
-    rest = {k: v for k, v in table.items() if k not in ("inputs", "outputs", "messages")}
+    auth = None
+    if "auth" in table:
+        auth = build_dataclass(AuthConfig, table["auth"], file, "contract.auth")
+        if auth.key_file and not Path(auth.key_file).is_absolute():
+            auth = dataclasses.replace(auth, key_file=str(Path(file).resolve().parent / auth.key_file))
+    commands = None
+    if "commands" in table:
+        commands = build_dataclass(CommandConfig, table["commands"], file, "contract.commands")
+    tables = ("inputs", "outputs", "messages", "auth", "commands")
+    rest = {k: v for k, v in table.items() if k not in tables}
     return build_dataclass(
-        ContractConfig, rest, file, "contract", inputs=inputs, outputs=outputs, messages=rules
+        ContractConfig,
+        rest,
+        file,
+        "contract",
+        inputs=inputs,
+        outputs=outputs,
+        messages=rules,
+        auth=auth,
+        commands=commands,
     )
 
 
@@ -370,7 +436,35 @@ def _build_estimator(file: str, table: object) -> tuple[EstimatorParams, dict[st
     return estimator, law_params
 
 
-_TOP_LEVEL = ("bus", "contract", "vehicle", "estimator", "loop", "persistence")
+_TOP_LEVEL = ("bus", "contract", "vehicle", "estimator", "loop", "persistence", "plausibility")
+
+
+def _build_plausibility(file: str, table: object, vehicle: VehicleParams) -> PlausibilityParams | None:
+    """`[plausibility]`: `enabled` (default true) and overrides of `PlausibilityParams`' fields,
+    the rest derived from `vehicle` (`PlausibilityParams.for_vehicle`)."""
+    if not isinstance(table, dict):
+        raise ConfigError(file, "plausibility", _describe(table), "a table")
+    names = [f.name for f in dataclasses.fields(PlausibilityParams)]
+    overrides: dict[str, float] = {}
+    enabled = True
+    for key, value in table.items():
+        if key == "enabled":
+            enabled = bool(_coerce(file, "plausibility.enabled", value, bool))
+        elif key in names:
+            overrides[key] = float(_coerce(file, f"plausibility.{key}", value, float))  # type: ignore[arg-type]
+        else:
+            raise ConfigError(
+                file, f"plausibility.{key}", "an unknown key", f"one of: enabled, {', '.join(names)}"
+            )
+    try:
+        params = PlausibilityParams.for_vehicle(vehicle, **overrides)
+    except ValueError as exc:
+        text = str(exc)
+        name = text.split(":", 1)[0]
+        raise ConfigError(
+            file, f"plausibility.{name}", text.split(":", 1)[-1].strip(), "a valid threshold"
+        ) from None
+    return params if enabled else None
 
 
 def parse_config(text: str, file: str) -> Config:
@@ -385,15 +479,17 @@ def parse_config(text: str, file: str) -> Config:
     if "contract" not in doc:
         raise ConfigError(file, "contract", "nothing (missing table)", "the [contract] table")
     estimator, law_params = _build_estimator(file, doc.get("estimator", {}))
+    vehicle = build_dataclass(VehicleParams, doc.get("vehicle", {}), file, "vehicle")
     config = Config(
         source=Path(file),
         bus=build_dataclass(BusConfig, doc.get("bus", {}), file, "bus"),
         contract=_build_contract(file, doc["contract"]),
-        vehicle=build_dataclass(VehicleParams, doc.get("vehicle", {}), file, "vehicle"),
+        vehicle=vehicle,
         estimator=estimator,
         law_params=law_params,
         loop=build_dataclass(LoopConfig, doc.get("loop", {}), file, "loop"),
         persistence=build_dataclass(PersistenceConfig, doc.get("persistence", {}), file, "persistence"),
+        plausibility=_build_plausibility(file, doc.get("plausibility", {}), vehicle),
     )
     return config
 

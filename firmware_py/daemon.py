@@ -38,7 +38,7 @@ from .loop import CompensatorLoop, NullSink, Schedule
 from .notify import Notifier
 from .persistence import remove_stale_temporaries
 from .realtime import Timing, set_priority, share_the_interpreter
-from .states import EstState
+from .states import CmdAck, EstState, TrustFault
 from .statesaver import StateSaver, restore_state
 from .wiring import Compensator, build_compensator
 
@@ -96,7 +96,11 @@ class Daemon:
         self.realtime_priority = 0
 
     def _build(self, config: Config) -> Compensator:
-        return build_compensator(config, NullSink(), loop_class=self.loop_class)
+        # the signed outputs' freshness starts at the wall clock in µs: above every value sent
+        # before a restart or a reload (one per frame, at most one frame per µs)
+        return build_compensator(
+            config, NullSink(), loop_class=self.loop_class, freshness_start=max(1, time.time_ns() // 1000)
+        )
 
     # -- state ----------------------------------------------------------------------------------------
 
@@ -273,6 +277,9 @@ class Daemon:
         self.notifier.ready(self.status_line())
         self.running.set()
         last_state = -1
+        loop = self.comp.loop
+        trust_seen = loop.trust_events
+        commands_seen = loop.cmd_events
         try:
             while not self.stop_event.is_set():
                 wait = schedule.next_s - clock()
@@ -290,6 +297,19 @@ class Daemon:
                 if est.state != last_state:
                     log.info("state %s (%s), C^ = %.4f", EstState(est.state).name, est.reason.name, est.c_hat)
                     last_state = est.state
+                loop = self.comp.loop
+                if loop.trust_events != trust_seen:  # once per episode
+                    trust_seen = loop.trust_events
+                    log.warning(
+                        "trust: %s (%s), state %s (%s)",
+                        TrustFault(loop.trust_fault).name,
+                        loop.trust_source,
+                        EstState(est.state).name,
+                        est.reason.name,
+                    )
+                if loop.cmd_events != commands_seen:
+                    commands_seen = loop.cmd_events
+                    log.info("command: %s, C^ = %.4f", CmdAck(loop.cmd_ack).name, est.c_hat)
                 if wd_interval and now >= next_watchdog:
                     self.notifier.watchdog()
                     next_watchdog = now + wd_interval

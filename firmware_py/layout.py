@@ -188,8 +188,9 @@ def find_signal(message: Any, name: str) -> Any:
     return None
 
 
-def keep_mask(length: int, field: BitField | None) -> bytes:
-    """Per-byte AND mask that zeroes the checksum field's bits."""
+def keep_mask(length: int, field: BitField | None, auth_keep: bytes | None = None) -> bytes:
+    """Per-byte AND mask that zeroes the checksum field's bits (and, with `auth_keep`, the bytes
+    of an authenticated frame's freshness value and MAC: `firmware_py.secoc.AuthLayout.keep_mask`)."""
     keep = bytearray(b"\xff" * length)
     if field is not None:
         total = length * 8
@@ -199,6 +200,9 @@ def keep_mask(length: int, field: BitField | None) -> bytes:
                 keep[byte] &= ~(1 << (bit % 8)) & 0xFF
             else:
                 keep[bit // 8] &= ~(1 << (bit % 8)) & 0xFF
+    if auth_keep is not None:
+        for i, byte in enumerate(auth_keep):
+            keep[i] &= byte
     return bytes(keep)
 
 
@@ -247,6 +251,7 @@ class RxMessage:
         "timeout_s",
         "timeouts",
         "tokens",
+        "verifier",
     )  # fmt: skip
 
     def __init__(
@@ -257,7 +262,9 @@ class RxMessage:
         profile: IntegrityProfile,
         fields: list[RxField],
         cycle_s: float,
+        verifier: Any = None,
     ) -> None:
+        """`verifier`: a `firmware_py.secoc.Verifier` for an authenticated message (None: not)."""
         self.name: str = message.name
         self.arbitration_id: int = message.frame_id
         self.is_extended: bool = bool(message.is_extended_frame)
@@ -277,7 +284,9 @@ class RxMessage:
         self.checksum_field = BitField.of(checksum, self.length) if checksum is not None else None
         self.counter_field = BitField.of(counter, self.length) if counter is not None else None
         self.counter_modulus = 1 << counter.length if counter is not None else 0
-        self.keep = keep_mask(self.length, self.checksum_field)
+        self.verifier = verifier
+        auth_keep = verifier.layout.keep_mask() if verifier is not None else None
+        self.keep = keep_mask(self.length, self.checksum_field, auth_keep)
         self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
         self.linear = profile.linear_form(self.arbitration_id, self.is_extended, self.keep)
         self.fields = tuple(fields)
@@ -334,6 +343,7 @@ class TxMessage:
         "linear",
         "name",
         "profile",
+        "signer",
         "source",
     )  # fmt: skip
 
@@ -345,7 +355,9 @@ class TxMessage:
         checksum: Any,
         counter: Any,
         cycle_s: float,
+        signer: Any = None,
     ) -> None:
+        """`signer`: a `firmware_py.secoc.Signer` for a signed message (None: not signed)."""
         self.name: str = message.name
         self.arbitration_id: int = message.frame_id
         self.is_extended: bool = bool(message.is_extended_frame)
@@ -358,7 +370,9 @@ class TxMessage:
         self.counter_field = BitField.of(counter, self.length) if counter is not None else None
         self.counter_modulus = 1 << counter.length if counter is not None else 0
         self.counter = 0
-        self.keep = keep_mask(self.length, self.checksum_field)
+        self.signer = signer
+        auth_keep = signer.layout.keep_mask() if signer is not None else None
+        self.keep = keep_mask(self.length, self.checksum_field, auth_keep)
         self.check = profile.checker(self.arbitration_id, self.is_extended, self.keep)
         self.linear = profile.linear_form(self.arbitration_id, self.is_extended, self.keep)
         #: The generated encoder (set by the codec) and its source.

@@ -28,8 +28,19 @@ from .align import ALIGNED, SampleAligner
 from .candump import MAX_TIMESTAMP_S
 from .codec import FrameCodec
 from .estimator import Estimator
+from .layout import AUTH as _REJ_AUTH
+from .layout import CONFLICT as _REJ_CONFLICT
+from .layout import RxMessage
 from .measurement import Measurement
-from .states import EstReason, TrustFault
+from .monitor import AUTH_FRESHNESS as _AUTH_FRESHNESS
+from .states import CmdAck, EstReason, TrustFault
+
+_CMD_SET_C_HAT = int(CmdAck.SET_C_HAT)
+_CMD_FREEZE = int(CmdAck.FREEZE)
+_CMD_UNFREEZE = int(CmdAck.UNFREEZE)
+_CMD_REFUSED_AUTH = int(CmdAck.REFUSED_AUTH)
+_CMD_REFUSED_STALE = int(CmdAck.REFUSED_STALE)
+_CMD_REFUSED_VALUE = int(CmdAck.REFUSED_VALUE)
 
 _IMPLAUSIBLE = int(EstReason.IMPLAUSIBLE)
 _OUTLIER = int(TrustFault.OUTLIER)
@@ -155,7 +166,13 @@ class CompensatorLoop:
         self.trust_events = 0
         self.trust_fault = 0
         self.trust_source = ""
+        #: The latest command's outcome (a `CmdAck` value) and the commands handled so far.
         self.cmd_ack = 0
+        self.cmd_events = 0
+        self._cmd_rx = codec.command_rx
+        self._cmd_seen = (0, 0)
+        self._cmd_stale = 0
+        self._cmd_auth = 0
         self._trust_seen = (0, 0, 0, 0)
 
     def receive(self, key: int, data: bytes | bytearray, t_s: float) -> bool:
@@ -172,6 +189,9 @@ class CompensatorLoop:
         plausibility = self.plausibility
         if plausibility is not None and plausibility.check(m, t_s) and distrust < _IMPLAUSIBLE:
             distrust = _IMPLAUSIBLE
+        cmd_rx = self._cmd_rx
+        if cmd_rx is not None and (cmd_rx.accepted, sum(cmd_rx.rejected)) != self._cmd_seen:
+            self._command(cmd_rx)
         law = est.law
         events = codec.monitor.episodes + law.outlier_events + self.time_jumps
         if plausibility is not None:
@@ -241,6 +261,42 @@ class CompensatorLoop:
             self.trust_fault, self.trust_source = _OUTLIER, "law"
         elif now[3] != seen[3]:
             self.trust_fault, self.trust_source = _TIME_BACKWARDS, "receive times"
+
+    def _command(self, rx: RxMessage) -> None:
+        """Act on the command frame accepted since the last step (`FrameCodec.command`), or
+        acknowledge the refusal of one that was not; runs only when the command message's counts
+        changed. A frame refused for its MAC, or while its message is distrusted after one, is
+        REFUSED_AUTH; a good MAC with an old freshness value REFUSED_STALE; any other refusal (or
+        a value outside [c_min, c_max], an unknown command) REFUSED_VALUE."""
+        accepted = self._cmd_seen[0]
+        now = (rx.accepted, sum(rx.rejected))
+        stale_before = self._cmd_stale
+        self._cmd_stale = rx.evidence[_AUTH_FRESHNESS]
+        auth_before = self._cmd_auth
+        self._cmd_auth = rx.rejected[_REJ_AUTH] + rx.rejected[_REJ_CONFLICT]
+        self._cmd_seen = now
+        self.cmd_events += 1
+        if now[0] != accepted:
+            cmd = self.codec.command
+            code = int(cmd.command)
+            est = self.estimator
+            if code == _CMD_SET_C_HAT:
+                try:
+                    est.set_c_hat(cmd.value)
+                    self.cmd_ack = _CMD_SET_C_HAT
+                except ValueError:
+                    self.cmd_ack = _CMD_REFUSED_VALUE
+            elif code in (_CMD_FREEZE, _CMD_UNFREEZE):
+                est.freeze(code == _CMD_FREEZE)
+                self.cmd_ack = code
+            else:
+                self.cmd_ack = _CMD_REFUSED_VALUE
+        elif self._cmd_stale != stale_before:
+            self.cmd_ack = _CMD_REFUSED_STALE
+        elif self._cmd_auth != auth_before:
+            self.cmd_ack = _CMD_REFUSED_AUTH
+        else:
+            self.cmd_ack = _CMD_REFUSED_VALUE
 
     def time_jump(self, t_s: float) -> None:
         """The receive times went backwards to `t_s` (s): count it, forget every message's timing

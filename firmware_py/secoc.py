@@ -20,6 +20,7 @@ is pure (no clock); the only I/O is `load_key` reading the key file.
 
 from __future__ import annotations
 
+import errno
 import hmac
 import os
 import stat
@@ -341,14 +342,68 @@ def default_key_path(environ: Mapping[str, str] | None = None) -> Path | None:
     return Path(directory) / CREDENTIAL_NAME if directory else None
 
 
+#: POSIX access ACL as Linux stores it in this extended attribute: a little-endian u32 version (2),
+#: then one (u16 tag, u16 permissions, u32 id) entry per line of the ACL (include/uapi/linux/
+#: posix_acl_xattr.h; tags and permission bits from include/uapi/linux/posix_acl.h).
+_ACL_XATTR = "system.posix_acl_access"
+_ACL_VERSION = 2
+_ACL_USER_OBJ, _ACL_USER, _ACL_GROUP_OBJ, _ACL_GROUP, _ACL_MASK, _ACL_OTHER = 1, 2, 4, 8, 16, 32
+
+
+def _read_acl(fd: int) -> bytes | None:
+    """The raw access ACL of the open file `fd`, None when it has none or the file system has no ACLs."""
+    try:
+        return os.getxattr(fd, _ACL_XATTR)
+    except OSError as exc:
+        if exc.errno in (errno.ENODATA, errno.ENOTSUP, errno.EOPNOTSUPP):
+            return None
+        raise
+
+
+def _acl_grants_others(raw: bytes, uid: int) -> str | None:
+    """Who besides the file's owner and `uid` the access ACL `raw` gives any permission to (one
+    phrase, e.g. "user 1001, the owning group"), None for no one; "an unreadable ACL" when `raw` is
+    not a Linux access ACL. A group-class entry's permissions count as masked by the ACL's mask."""
+    if len(raw) < 4 or (len(raw) - 4) % 8 or int.from_bytes(raw[:4], "little") != _ACL_VERSION:
+        return "an unreadable ACL"
+    entries = [
+        (
+            int.from_bytes(raw[i : i + 2], "little"),
+            raw[i + 2] & 7,
+            int.from_bytes(raw[i + 4 : i + 8], "little"),
+        )
+        for i in range(4, len(raw), 8)
+    ]
+    masks = [perm for tag, perm, _ in entries if tag == _ACL_MASK]
+    mask = masks[0] if masks else 7
+    others = []
+    for tag, perm, ident in entries:
+        if tag == _ACL_USER and ident != uid and perm & mask:
+            others.append(f"user {ident}")
+        elif tag == _ACL_GROUP_OBJ and perm & mask:
+            others.append("the owning group")
+        elif tag == _ACL_GROUP and perm & mask:
+            others.append(f"group {ident}")
+        elif tag == _ACL_OTHER and perm:
+            others.append("others")
+        elif tag not in (_ACL_USER_OBJ, _ACL_USER, _ACL_GROUP_OBJ, _ACL_GROUP, _ACL_MASK, _ACL_OTHER):
+            return "an unreadable ACL"
+    return ", ".join(others) or None
+
+
 def load_key(path: str | os.PathLike[str]) -> bytes:
     """The 16-byte key in `path`: 32 hex digits (optionally one trailing newline) or 16 raw bytes.
 
-    KeyFileError unless the file is a regular file with no group or other permission bits
-    (mode & 0o077 == 0) and holds exactly that. Symbolic links are followed: the checks apply to
-    the file opened (`fstat` of the descriptor read, so nothing can be swapped in between), and a
-    link has no permission bits of its own. The file is opened non-blocking so that a FIFO named
-    by mistake is refused instead of waiting for a writer.
+    KeyFileError unless the file is a regular file that no one but its owner and this process can
+    access, and holds exactly that. Access: no "other" permission bit, and either no group bit
+    (mode & 0o077 == 0) or group bits that are the mask of a POSIX ACL whose entries give nothing to
+    anyone but the owner and this process's effective uid. The second form is what systemd's
+    `LoadCredential=` writes where its credentials file system takes ACLs (mode 0400 owned by root,
+    an ACL entry reading for the service's user, shown as mode 0440; docs/security.md). Symbolic
+    links are followed: the checks apply to the file opened (`fstat` and the ACL of the descriptor
+    read, so nothing can be swapped in between), and a link has no permission bits of its own. The
+    file is opened non-blocking so that a FIFO named by mistake is refused instead of waiting for a
+    writer.
     """
     name = os.fspath(path)
     try:
@@ -361,9 +416,18 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
             raise KeyFileError(f"{name}: the key file is not a regular file")
         mode = stat.S_IMODE(info.st_mode)
         if mode & 0o077:
-            raise KeyFileError(
-                f"{name}: the key file is readable by group or others (mode {mode:04o}): chmod 600 {name}"
-            )
+            acl = None if mode & 0o007 else _read_acl(fd)
+            if acl is None:
+                raise KeyFileError(
+                    f"{name}: the key file is readable by group or others (mode {mode:04o}): chmod 600 {name}"
+                )
+            uid = os.geteuid()
+            others = _acl_grants_others(acl, uid)
+            if others is not None:
+                raise KeyFileError(
+                    f"{name}: the key file's ACL (mode {mode:04o}) gives {others} access besides its "
+                    f"owner and this process (uid {uid}): setfacl -b {name} && chmod 600 {name}"
+                )
         content = b""
         while len(content) <= 2 * KEY_BYTES + 1:
             chunk = os.read(fd, 64)

@@ -78,5 +78,4 @@ class CmdAck(IntEnum):
     UNFREEZE = 3  #: adaptation resumed
     REFUSED_AUTH = 8  #: refused: the MAC did not verify
     REFUSED_STALE = 9  #: refused: the freshness value was not newer
-    REFUSED_VALUE = 10  #: refused: a value outside [c_min, c_max] or an unknown command
-    REFUSED_UNAUTHENTICATED = 11  #: refused: the contract has no authentication for commands
+    REFUSED_VALUE = 10  #: refused: a value outside [c_min, c_max], an unknown command, a bad frame

@@ -11,6 +11,7 @@ from .errors import ConfigError
 from .estimator import Estimator
 from .laws import LAWS
 from .loop import CompensatorLoop, FrameSink
+from .plausibility import PlausibilityMonitor
 
 
 @dataclass(slots=True)
@@ -43,10 +44,21 @@ def with_estimator_overrides(config: Config, law: str | None = None, c0: float |
 
 
 def build_compensator(
-    config: Config, sink: FrameSink, loop_class: type[CompensatorLoop] | None = None
+    config: Config,
+    sink: FrameSink,
+    loop_class: type[CompensatorLoop] | None = None,
+    freshness_start: int = 1,
 ) -> Compensator:
-    """Codec from the contract, estimator from the vehicle and estimator settings, loop around both."""
-    codec = FrameCodec.from_contract(config.contract, config.vehicle)
+    """Codec from the contract, estimator from the vehicle and estimator settings, loop around both.
+
+    `freshness_start`: the first freshness value of the signed output messages (`FrameCodec`)."""
+    codec = FrameCodec.from_contract(config.contract, config.vehicle, freshness_start)
     estimator = Estimator(config.vehicle, config.estimator, config.law_params[config.estimator.law])
-    loop = (loop_class or CompensatorLoop)(codec, estimator, config.loop.period_s, sink)
+    plausibility = None
+    if config.plausibility is not None:
+        supplied = set(config.contract.inputs)
+        if "engine_torque_nominal_nm" not in supplied and "engine_torque_indicated_nm" in supplied:
+            supplied.add("engine_torque_nominal_nm")  # combined from its parts by the codec
+        plausibility = PlausibilityMonitor(config.vehicle, config.plausibility, supplied)
+    loop = (loop_class or CompensatorLoop)(codec, estimator, config.loop.period_s, sink, plausibility)
     return Compensator(config, codec, estimator, loop)

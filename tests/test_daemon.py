@@ -137,7 +137,8 @@ def valid_frames(build_frame) -> list[tuple[int, bytes]]:
             build_frame(
                 "TCU_1", {"GearCurrent": 3, "GbxClutchEngaged": 1, "InputShaftSpeed": 1700.0}, counter
             ),
-            build_frame("ABS_1", {f"WhlSpd{w}": 33.4 for w in ("FL", "FR", "RL", "RR")}, counter),
+            # 1700 rpm through 3rd gear (1.80) and the final drive (3.20) at 0.336 m: 37.38 km/h
+            build_frame("ABS_1", {f"WhlSpd{w}": 37.375 for w in ("FL", "FR", "RL", "RR")}, counter),
             build_frame("HCU_1", {"EngClutchState": 1}, counter),
         ]
     return frames

@@ -618,7 +618,8 @@ class FdSign:
 class Tamper:
     """A man in the middle on `coder`'s message in `window`: `signal` scaled by `factor` and the
     checksum recomputed, the freshness and MAC left as they were (a MAC the contents no longer fit).
-    The tampered frames are marked as the attacker's."""
+    The tampered frames are marked as the attacker's; a frame the scaling leaves as it was (a zero)
+    stays the ECU's."""
 
     coder: MessageCoder
     signal: str
@@ -629,8 +630,9 @@ class Tamper:
         coder = self.coder
         for t_us, can_id, data, origin in frames:
             if can_id == coder.frame_id and self.window.contains(t_us):
-                data = coder.with_value(data, self.signal, coder.value(data, self.signal) * self.factor)
-                origin = ATTACKER
+                tampered = coder.with_value(data, self.signal, coder.value(data, self.signal) * self.factor)
+                if tampered != data:  # (a zero scaled is the real frame: not the attacker's)
+                    data, origin = tampered, ATTACKER
             yield t_us, can_id, data, origin
 
 

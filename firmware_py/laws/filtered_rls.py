@@ -548,12 +548,7 @@ class FilteredRlsLaw(Law):
         if self.excitation < self.excitation_threshold:
             self._mark(False)
             return
-        if (
-            self._converged_once
-            and self._stretch_valid
-            and self._guard_k2 > 0.0
-            and self._outlier(phi, z, zeta, g1, g2)
-        ):
+        if self._stretch_valid and self._guard_k2 > 0.0 and self._outlier(phi, z, zeta, g1, g2):
             return
         # weighted sums of the stretch's normal equations (C, δ, β1, β2), optional exponential memory
         lam = 1.0 - self._forget_rate
