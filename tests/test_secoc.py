@@ -6,10 +6,12 @@ The CMAC is checked against RFC 4493's published examples (section 4, "Test Vect
 
 from __future__ import annotations
 
+import errno
 import hmac
 import os
 import random
 import stat
+import struct
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,7 @@ import pytest
 from cryptography.hazmat.primitives.ciphers import algorithms
 from cryptography.hazmat.primitives.cmac import CMAC
 
+from firmware_py import secoc
 from firmware_py.secoc import (
     ACCEPTED,
     CREDENTIAL_NAME,
@@ -421,7 +424,7 @@ def test_raw_key_may_hold_any_byte(tmp_path: Path) -> None:
     assert load_key(_key_file(tmp_path, raw, 0o400)) == raw
 
 
-@pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o601, 0o610, 0o660, 0o666])
+@pytest.mark.parametrize("mode", [0o644, 0o640, 0o604, 0o601, 0o610, 0o660, 0o666, 0o440, 0o444])
 def test_key_file_readable_by_others_is_refused(tmp_path: Path, mode: int) -> None:
     path = _key_file(tmp_path, KEY.hex().encode(), mode)
     with pytest.raises(KeyFileError) as info:
@@ -482,6 +485,124 @@ def test_a_symlink_is_followed_and_its_target_checked(tmp_path: Path) -> None:
     with pytest.raises(KeyFileError, match="mode 0644"):
         load_key(tmp_path / "to-loose")
     assert stat.S_ISLNK(os.lstat(tmp_path / "to-good").st_mode)
+
+
+# POSIX ACLs as Linux stores them in system.posix_acl_access (include/uapi/linux/posix_acl_xattr.h):
+# version 2, then (tag, permissions, id) per entry; set with os.setxattr, which is what setfacl does.
+USER_OBJ, USER, GROUP_OBJ, GROUP, MASK, OTHER = 1, 2, 4, 8, 16, 32
+NO_ID = 0xFFFF_FFFF
+R = 4
+
+
+def _acl(*named: tuple[int, int, int], group_obj: int = 0, mask: int = R) -> bytes:
+    """An access ACL: the owner reads, `named` (tag, permissions, id) entries, the owning group's
+    permissions, the mask, nothing for others (entries in the kernel's order: by tag, then id)."""
+    entries = [(USER_OBJ, R, NO_ID), *sorted(named), (GROUP_OBJ, group_obj, NO_ID)]
+    entries = sorted(entries, key=lambda e: (e[0], e[2] if e[2] != NO_ID else -1))
+    entries += [(MASK, mask, NO_ID), (OTHER, 0, NO_ID)]
+    return struct.pack("<I", 2) + b"".join(struct.pack("<HHI", *e) for e in entries)
+
+
+def _with_acl(path: Path, raw: bytes) -> Path:
+    try:
+        os.setxattr(path, "system.posix_acl_access", raw)
+    except OSError as exc:
+        if exc.errno in (errno.ENOTSUP, errno.EOPNOTSUPP, errno.EPERM):
+            pytest.skip(f"no POSIX ACLs on {path.parent}: {exc.strerror}")
+        raise
+    return path
+
+
+def test_a_credential_readable_through_an_acl_entry_for_this_process_is_accepted(tmp_path: Path) -> None:
+    """What systemd's LoadCredential= writes where its credentials file system takes ACLs: 0400,
+    owned by the manager, an ACL entry reading for the service's user (mode shown 0440)."""
+    path = _key_file(tmp_path, KEY.hex().encode() + b"\n", 0o400)
+    if os.geteuid() == 0:
+        os.chown(path, 4242, 4242)  # as systemd: the owner is not the reader
+    _with_acl(path, _acl((USER, R, os.geteuid())))
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o440
+    assert load_key(path) == KEY
+
+
+@pytest.mark.parametrize(
+    ("named", "group_obj", "who"),
+    [
+        ([(USER, R, 4343)], 0, "user 4343"),
+        ([(GROUP, R, 4344)], 0, "group 4344"),
+        ([], R, "the owning group"),
+        ([(USER, 1, 4343), (GROUP, 2, 4344)], 1, "user 4343, the owning group, group 4344"),
+    ],
+)
+def test_an_acl_that_gives_anyone_else_access_is_refused(
+    tmp_path: Path, named: list[tuple[int, int, int]], group_obj: int, who: str
+) -> None:
+    path = _key_file(tmp_path, KEY.hex().encode(), 0o400)
+    _with_acl(path, _acl((USER, R, os.geteuid()), *named, group_obj=group_obj, mask=7))
+    mode = stat.S_IMODE(os.stat(path).st_mode)
+    with pytest.raises(KeyFileError) as info:
+        load_key(path)
+    assert str(info.value) == (
+        f"{path}: the key file's ACL (mode {mode:04o}) gives {who} access besides its owner and this "
+        f"process (uid {os.geteuid()}): setfacl -b {path} && chmod 600 {path}"
+    )
+
+
+def test_acl_entries_the_mask_takes_away_give_no_access(tmp_path: Path) -> None:
+    path = _key_file(tmp_path, KEY.hex().encode(), 0o400)
+    _with_acl(path, _acl((USER, R, 4343), (GROUP, R, 4344), group_obj=R, mask=0))
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o400
+    assert load_key(path) == KEY
+
+
+def test_an_acl_does_not_excuse_permissions_for_others(tmp_path: Path) -> None:
+    path = _key_file(tmp_path, KEY.hex().encode(), 0o400)
+    _with_acl(path, _acl((USER, R, os.geteuid())))
+    path.chmod(0o444)
+    with pytest.raises(KeyFileError, match=r"readable by group or others \(mode 0444\): chmod 600"):
+        load_key(path)
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [b"", b"\x02\x00\x00", struct.pack("<I", 1) + _acl()[4:], _acl()[:-1], _acl((64, R, 7))],
+    ids=["empty", "short", "version-1", "cut-entry", "unknown-tag"],
+)
+def test_an_acl_that_cannot_be_read_refuses_the_key(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, raw: bytes
+) -> None:
+    """Not version 2, not whole entries, an unknown tag: refused (faked, the kernel stores no such ACL)."""
+    path = _key_file(tmp_path, KEY.hex().encode(), 0o440)
+    monkeypatch.setattr(secoc, "_read_acl", lambda fd: raw)
+    with pytest.raises(KeyFileError, match="gives an unreadable ACL access"):
+        load_key(path)
+
+
+@pytest.mark.parametrize("code", [errno.ENODATA, errno.ENOTSUP, errno.EOPNOTSUPP])
+def test_group_bits_without_an_acl_are_group_permissions(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, code: int
+) -> None:
+    """A file system without ACLs (ramfs, or not supported) or a file without one: refused as before."""
+    path = _key_file(tmp_path, KEY.hex().encode(), 0o440)
+
+    def no_acl(target: int, name: str) -> bytes:
+        assert isinstance(target, int) and name == "system.posix_acl_access"  # the opened descriptor's
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(os, "getxattr", no_acl)
+    with pytest.raises(KeyFileError, match=r"readable by group or others \(mode 0440\)"):
+        load_key(path)
+
+
+def test_an_acl_read_error_is_one_line(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    path = _key_file(tmp_path, KEY.hex().encode(), 0o440)
+
+    def broken(target: int, name: str) -> bytes:
+        raise OSError(errno.EIO, os.strerror(errno.EIO))
+
+    monkeypatch.setattr(os, "getxattr", broken)
+    with pytest.raises(KeyFileError) as info:
+        load_key(path)
+    assert str(info.value) == f"{path}: cannot read the key file: {os.strerror(errno.EIO)}"
 
 
 def test_default_key_path_is_the_systemd_credential() -> None:
