@@ -81,3 +81,37 @@ def test_wrong_version_magic_nan_law_and_range(tmp_path) -> None:
     save_state(path, "paper", [7.0])
     state, why = load_state(path, "paper", 0.5, 1.5)
     assert state is None and "outside" in why
+
+
+@pytest.mark.parametrize(
+    ("index", "value", "why"),
+    [
+        (2, 1e300, "information about C"),  # the issue's: C^ frozen at 0.5 for 55 s, CONVERGED
+        (2, 1e12, "information about C"),  # ... and this one survived every later save
+        (4, 1e13, "information about the delay"),
+        (5, 1e7, "residual power"),
+        (1, 0.2, "delay"),
+        (6, 2.0**60, "adapt_periods"),
+    ],
+)
+def test_a_state_with_a_valid_checksum_but_absurd_internals_is_refused_and_kept(
+    tmp_path, caplog, shipped_config, index: int, value: float, why: str
+) -> None:
+    """Every field of a restored state is checked against the law's own bounds
+    (`FilteredRlsLaw.state_bounds`); a refused file is kept as NAME.rejected, C^0 is used."""
+    from firmware_py.estimator import Estimator
+    from firmware_py.statesaver import REJECTED_SUFFIX, restore_state
+
+    cfg = shipped_config
+    est = Estimator(cfg.vehicle, cfg.estimator, cfg.law_params["filtered_rls"])
+    values = [0.5, 0.0005, 32.5, 3.7, 42.7, 0.99, 3.0]  # a state after a paper run, C^ at c_min
+    est.import_state(values)  # as it is: accepted
+    values[index] = value
+    path = tmp_path / "state.bin"
+    save_state(path, "filtered_rls", values)
+    fresh = Estimator(cfg.vehicle, cfg.estimator, cfg.law_params["filtered_rls"])
+    caplog.set_level("WARNING", logger="torquecomp")
+    restore_state(fresh, path)
+    assert fresh.c_hat == cfg.estimator.c0 and fresh.state.name == "INIT"
+    assert not path.exists() and (tmp_path / ("state.bin" + REJECTED_SUFFIX)).exists()
+    assert why in caplog.text

@@ -709,16 +709,48 @@ class FilteredRlsLaw(Law):
             float(self.adapt_periods),
         ]
 
+    def state_bounds(self) -> dict[str, float]:
+        """The largest value each field of a restored state may have (`import_state`):
+
+        - information about C (normalised: seconds of data at the reference excitation): with the
+          random walk of C, the information at continuous excitation settles where the drift takes
+          away what the data bring, I = √(n_corr / (q r_ref)) at the reference excitation; 1000
+          times that (the excitation a million times the reference's power); without drift, a
+          year of data at a hundred times the reference's power;
+        - information about δ (normalised by the prior's): 10¹²;
+        - residual power (1 = the predicted sensor noise): 10⁶;
+        - relative delay δ: 0.1 s; adaptation periods: 2⁵³ (exact in a float)."""
+        if self._q_drift > 0.0:
+            info_c = 1000.0 * math.sqrt(self._n_corr / (self._q_drift * self._r_ref))
+        else:
+            info_c = 100.0 * 365.25 * 86400.0
+        return {
+            "information_c": info_c,
+            "information_delay": 1e12,
+            "residual": 1e6,
+            "delay_s": 0.1,
+            "adapt_periods": float(2**53),
+        }
+
     def import_state(self, values: Sequence[float]) -> None:
         c, delay, ipp, ipq, iqq, residual, periods = self._checked_values(values)
+        bounds = self.state_bounds()
         if not (ipp > 0.0 and iqq > 0.0 and ipp * iqq - ipq * ipq > 0.0):
             raise ValueError("filtered_rls state: the information matrix must be positive definite")
-        if not abs(delay) <= 0.1:
+        if not ipp <= bounds["information_c"]:
+            raise ValueError(
+                f"filtered_rls state: information about C {ipp:g} beyond the law's bound "
+                f"{bounds['information_c']:g} (the drift's steady state at a million times the "
+                "reference power)"
+            )
+        if not iqq <= bounds["information_delay"]:
+            raise ValueError(f"filtered_rls state: information about the delay {iqq:g} beyond 1e12")
+        if not abs(delay) <= bounds["delay_s"]:
             raise ValueError("filtered_rls state: delay must lie within ±0.1 s")
-        if not residual > 0.0:
-            raise ValueError("filtered_rls state: residual power must be positive")
-        if not (periods >= 0.0 and periods == int(periods)):
-            raise ValueError("filtered_rls state: adapt_periods must be a whole number, not negative")
+        if not 0.0 < residual <= bounds["residual"]:
+            raise ValueError(f"filtered_rls state: residual power {residual:g} must lie in (0, 1e6]")
+        if not (0.0 <= periods <= bounds["adapt_periods"] and periods == int(periods)):
+            raise ValueError("filtered_rls state: adapt_periods must be a whole number in [0, 2**53]")
         self._running = False
         self._gear = 0
         self._clear_stretch()
