@@ -142,6 +142,68 @@ def test_torquecomp_unit_has_the_required_directives(torquecomp: dict[str, list[
     assert one(u, "Install", "DefaultInstance") == "can0"
 
 
+def test_the_key_is_a_credential_that_a_gateway_without_one_does_without(
+    torquecomp: dict[str, list[tuple[str, str]]],
+) -> None:
+    """The FD contract's key reaches the daemon as the systemd credential its configuration reads by
+    default; named by ID alone (searched in /etc/credstore/), so that its absence on a gateway of the
+    classic contract skips it instead of failing the unit as LoadCredential=ID:PATH does."""
+    import tomllib
+
+    from firmware_py.secoc import CREDENTIAL_NAME, default_key_path
+
+    assert values(torquecomp, "Service", "LoadCredential") == [CREDENTIAL_NAME]
+    for key in ("LoadCredentialEncrypted", "SetCredential", "SetCredentialEncrypted"):
+        assert values(torquecomp, "Service", key) == [], key
+    gateway = parse_unit(UNIT_DIR / "torquecomp.service")
+    assert values(gateway, "Service", "LoadCredential") == [CREDENTIAL_NAME]
+    fd = tomllib.loads((REPO / "dbc" / "torquecomp_fd.toml").read_text(encoding="utf-8"))
+    assert fd["contract"]["auth"]["key_file"] == ""  # empty: the credential
+    path = default_key_path({"CREDENTIALS_DIRECTORY": "/run/credentials/torquecomp@can0.service"})
+    assert path is not None and path.name == CREDENTIAL_NAME
+
+
+def fd_drop_in() -> str:
+    """The drop-in for the CAN FD contract that vcan-sim.service's header gives (its indented lines
+    after "the drop-in")."""
+    lines = (UNIT_DIR / "vcan-sim.service").read_text(encoding="utf-8").splitlines()
+    start = next(n for n, line in enumerate(lines) if line.startswith("#") and "the drop-in" in line) + 1
+    body = []
+    for line in lines[start:]:
+        if not line.startswith("#   "):
+            break
+        body.append(line[4:])
+    return "\n".join(body) + "\n"
+
+
+def test_vcan_sim_fd_drop_in_signs_with_the_credential(tmp_path: Path) -> None:
+    sys.path.insert(0, str(REPO))
+    from firmware_py.secoc import CREDENTIAL_NAME
+    from vcan_sim.cli import build_parser as vcan_sim_parser
+
+    path = tmp_path / "fd.conf"
+    path.write_text(fd_drop_in())
+    drop_in = parse_unit(path)
+    assert values(drop_in, "Service", "LoadCredential") == [CREDENTIAL_NAME]
+    assert values(drop_in, "Service", "ExecStart")[0] == ""  # resets the unit's line
+    argv = exec_argv(values(drop_in, "Service", "ExecStart")[1], "")
+    args = vcan_sim_parser().parse_args(argv[1:])
+    assert (args.interface, args.channel) == ("socketcan", "vcan0")
+    assert args.key == "${CREDENTIALS_DIRECTORY}/" + CREDENTIAL_NAME
+    assert Path(args.dbc).parent == Path("/etc/torquecomp")
+    assert (REPO / "dbc" / Path(args.dbc).name).is_file()  # the shipped FD contract's file name
+    # the shipped unit plays the classic contract and loads no key
+    assert values(parse_unit(UNIT_DIR / "vcan-sim.service"), "Service", "LoadCredential") == []
+
+
+def test_vcan_sim_fd_drop_in_verifies_clean(tmp_path: Path) -> None:
+    analyze = _systemd_analyze()
+    units = {**_shipped_units(), "vcan-sim.service.d/fd.conf": fd_drop_in()}
+    root = make_root(tmp_path / "root", units)
+    p = _verify(analyze, root, "vcan-sim.service")
+    assert p.returncode == 0 and p.stdout + p.stderr == "", p.stdout + p.stderr
+
+
 def test_vcan_sim_unit_is_bound_to_vcan0_and_sandboxed(vcan_sim: dict[str, list[tuple[str, str]]]) -> None:
     u = vcan_sim
     assert one(u, "Unit", "BindsTo") == "sys-subsystem-net-devices-vcan0.device"
@@ -225,6 +287,7 @@ def make_root(root: Path, units: dict[str, str]) -> Path:
     etc = root / "etc/systemd/system"
     etc.mkdir(parents=True)
     for name, text in units.items():
+        (etc / name).parent.mkdir(parents=True, exist_ok=True)  # a drop-in: UNIT.d/NAME.conf
         (etc / name).write_text(text)
         for section in parse_unit(etc / name).values():
             for key, value in section:
