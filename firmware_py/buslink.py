@@ -5,6 +5,10 @@ supports it) into a bounded queue, stamped with the link's monotonic clock (by t
 interface's own receive time where it has one, `BusConfig.frame_timestamps`); the loop
 thread drains the queue and sends its output frames through `BusLink.send`.
 
+A contract with CAN FD messages (the authenticated `torquecomp_p2_fd.dbc`) needs the link opened
+with `fd=True` (python-can's ``fd=True``: SocketCAN then takes and delivers FD frames); such a
+link sends every output frame longer than 8 bytes as a CAN FD frame with bit rate switching.
+
 Faults survived, each episode logged once:
 - a full transmit queue (ENOBUFS), bus errors and bus-off: sending backs off
   exponentially (10 ms to 1 s) and the link reports itself unhealthy meanwhile;
@@ -38,10 +42,16 @@ BACKOFF_MIN_S = 0.01
 BACKOFF_MAX_S = 1.0
 #: How long the reader blocks in one receive call, s (the reader notices a stop within it).
 RECV_TIMEOUT_S = 0.05
+#: The longest payload of a classic CAN frame, bytes; an FD link sends longer frames as CAN FD.
+CLASSIC_MAX_BYTES = 8
+#: CAN FD frames go out with bit rate switching (the data phase at the data bit rate; the FD
+#: contract's CANFD_BRS 1).
+FD_BITRATE_SWITCH = True
 
 
-def open_bus(config: Config, keys: tuple[int, ...]) -> Any:
-    """A python-can bus from the configuration alone, with kernel filters for `keys`."""
+def open_bus(config: Config, keys: tuple[int, ...], fd: bool = False) -> Any:
+    """A python-can bus from the configuration, with kernel filters for `keys`; `fd` opens it for
+    CAN FD frames (python-can's ``fd=True``)."""
     import can
 
     filters = [
@@ -60,6 +70,8 @@ def open_bus(config: Config, keys: tuple[int, ...]) -> Any:
     }
     if config.bus.interface != "socketcan":
         kwargs["bitrate"] = config.bus.bitrate
+    if fd:
+        kwargs["fd"] = True
     return can.Bus(**kwargs)
 
 
@@ -67,7 +79,9 @@ class BusLink:
     """The bus shared by the reader thread and the sender: reopening, back-off, counters.
 
     `send` is the loop's `FrameSink`. It never raises: a refused frame returns False,
-    and further sends are skipped until the back-off has passed.
+    and further sends are skipped until the back-off has passed. `fd`: the contract has CAN FD
+    messages (`Codec.has_fd`): the bus is opened for FD and frames longer than
+    `CLASSIC_MAX_BYTES` go out as CAN FD frames (`is_fd`, bit rate switch `FD_BITRATE_SWITCH`).
     """
 
     def __init__(
@@ -77,6 +91,7 @@ class BusLink:
         bus: Any | None = None,
         clock: Callable[[], float] = time.monotonic,
         wall_clock: Callable[[], float] | None = None,
+        fd: bool = False,
     ) -> None:
         """`clock`: the monotonic clock (s) of receive times, back-off and outages. `wall_clock`
         relates frames' wall-clock stamps to `clock`: `time.time` by default with the monotonic
@@ -86,6 +101,7 @@ class BusLink:
         self._can = can
         self.config = config
         self.keys = keys
+        self.fd = fd
         self.clock = clock
         self.bus: Any | None = bus
         self.owns_bus = bus is None
@@ -117,7 +133,7 @@ class BusLink:
         if self.bus is not None:
             return True
         try:
-            bus = open_bus(self.config, self.keys)
+            bus = open_bus(self.config, self.keys, self.fd)
         except (self._can.CanError, OSError, ValueError) as exc:
             self.bus_errors += 1
             self.outage_errors += 1
@@ -135,9 +151,10 @@ class BusLink:
         with self.lock:
             self.bus = bus
         (log.info if self.outage_since_s < 0 else log.debug)(
-            "bus %s/%s open, kernel filters for %d IDs",
+            "bus %s/%s open%s, kernel filters for %d IDs",
             self.config.bus.interface,
             self.config.bus.channel,
+            " for CAN FD" if self.fd else "",
             len(self.keys),
         )
         return True
@@ -239,8 +256,13 @@ class BusLink:
             return False
         msg = self._tx_messages.get(arbitration_id)
         if msg is None:
+            fd = self.fd and len(data) > CLASSIC_MAX_BYTES
             msg = self._can.Message(
-                arbitration_id=arbitration_id, is_extended_id=is_extended, data=bytes(data)
+                arbitration_id=arbitration_id,
+                is_extended_id=is_extended,
+                data=bytes(data),
+                is_fd=fd,
+                bitrate_switch=fd and FD_BITRATE_SWITCH,
             )
             self._tx_messages[arbitration_id] = msg
         msg.data[:] = data

@@ -10,15 +10,18 @@ import subprocess
 import sys
 import threading
 
+import can
 import pytest
 
 from firmware_py import persistence, statesaver
-from firmware_py.config import load_config
+from firmware_py.buslink import BusLink
+from firmware_py.config import load_config, replace_bus
 from firmware_py.errors import ConfigError
 from firmware_py.loop import NullSink
 from firmware_py.persistence import encode_state, load_state, save_state
 from firmware_py.wiring import build_compensator
 from tests.conftest import ROOT
+from tests.fakeclock import THREAD_DEADLINE_S
 from tests.test_daemon import FlakyBus, daemon_config, fake_daemon, run, steps_s
 
 
@@ -274,3 +277,81 @@ def test_a_dbc_that_is_not_a_regular_file_is_refused_at_once(tmp_path, kind: str
     out = _in_thread(lambda: build_compensator(config, NullSink()))
     assert out, "loading the DBC hung"
     assert isinstance(out[0], ConfigError) and out[0].found == "not a regular file", out
+
+
+# -- the bus: CAN FD frames ---------------------------------------------------------------------------
+
+
+class _StopOnceReceived(threading.Event):
+    """A reader's stop event that is set as soon as `link` has queued a frame (or after `limit`
+    receive timeouts, so that a frame that never comes fails the test instead of hanging it)."""
+
+    def __init__(self, link: BusLink, limit: int = 200) -> None:
+        super().__init__()
+        self.link = link
+        self.left = limit
+
+    def is_set(self) -> bool:
+        self.left -= 1
+        return bool(self.link.rx_queue) or self.left < 0
+
+
+def _fd_link(tmp_path, channel: str, fd: bool) -> BusLink:
+    config = load_config(daemon_config(tmp_path, channel))
+    return BusLink(config, (0x100,), clock=lambda: 7.0, fd=fd)
+
+
+def test_an_fd_link_sends_and_receives_24_byte_can_fd_frames(tmp_path) -> None:
+    """The FD contract's frames are 24 bytes: sent as CAN FD with bit rate switching, received whole."""
+    channel = f"tc-{os.getpid()}-adv-fd"
+    link = _fd_link(tmp_path, channel, fd=True)
+    peer = can.Bus(interface="virtual", channel=channel, fd=True)
+    try:
+        assert link.ensure_open()
+        payload = bytes(range(24))
+        peer.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=payload, is_fd=True))
+        link.reader(_StopOnceReceived(link))
+        assert list(link.rx_queue) == [(7.0, 0x100, payload)]
+
+        assert link.send(0x300, False, bytearray(payload[::-1]), 7.0)
+        got = peer.recv(timeout=THREAD_DEADLINE_S)
+        assert got is not None and got.arbitration_id == 0x300 and not got.is_extended_id
+        assert (got.is_fd, got.bitrate_switch, bytes(got.data)) == (True, True, payload[::-1])
+        # a classic-length frame of a mixed contract stays a classic frame
+        assert link.send(0x301, False, bytearray(8), 7.0)
+        got = peer.recv(timeout=THREAD_DEADLINE_S)
+        assert got is not None and (got.arbitration_id, got.is_fd, len(got.data)) == (0x301, False, 8)
+    finally:
+        peer.shutdown()
+        link.close()
+
+
+def test_a_classic_link_sends_classic_frames(tmp_path) -> None:
+    channel = f"tc-{os.getpid()}-adv-classic"
+    link = _fd_link(tmp_path, channel, fd=False)
+    peer = can.Bus(interface="virtual", channel=channel)
+    try:
+        assert link.ensure_open()
+        assert link.send(0x300, False, bytearray(8), 7.0)
+        got = peer.recv(timeout=THREAD_DEADLINE_S)
+        assert got is not None and (got.is_fd, got.bitrate_switch) == (False, False)
+    finally:
+        peer.shutdown()
+        link.close()
+
+
+@pytest.mark.parametrize("fd", [False, True])
+def test_the_bus_is_opened_for_can_fd_exactly_when_asked(tmp_path, monkeypatch, fd: bool) -> None:
+    """SocketCAN passes FD frames only to a socket opened with python-can's fd=True."""
+    opened: list[dict[str, object]] = []
+
+    def fake_bus(**kwargs: object) -> object:
+        opened.append(kwargs)
+        return FlakyBus()
+
+    monkeypatch.setattr(can, "Bus", fake_bus)
+    config = load_config(daemon_config(tmp_path, "unused"))
+    config = replace_bus(config, interface="socketcan")
+    BusLink(config, (0x100,), fd=fd).ensure_open()
+    assert len(opened) == 1 and opened[0].get("fd", False) is fd
+    assert opened[0]["interface"] == "socketcan" and opened[0]["can_filters"]
