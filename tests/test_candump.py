@@ -13,6 +13,7 @@ from firmware_py import logs
 from firmware_py.candump import SKIP, parse_line
 from firmware_py.logs import LogStats, read_frames
 from tests.conftest import spy_block_sizes
+from vcan_sim import candump as sim_candump
 
 
 def reference(raw: bytes) -> tuple[list[tuple[float, int, bytes]], tuple[int, int, int, int]]:
@@ -220,3 +221,100 @@ def test_lone_cr_logs_are_parsed_in_bounded_blocks(tmp_path, monkeypatch) -> Non
     sizes = spy_block_sizes(monkeypatch, 4096)
     _assert_same(tmp_path, _log(random.Random(10), 5000, 0.02, "\r"))
     assert len(sizes) > 10 and max(sizes) < 2 * 4096
+
+
+# -- the simulator's writer and reader (vcan_sim.candump), CAN FD lines included ----------------------
+
+FD_LENGTHS = (0, 1, 7, 8, 12, 16, 20, 24, 32, 48, 64)  # the payload sizes of CAN FD's DLC codes
+
+
+def _sim_frame(rng: random.Random) -> sim_candump.LogFrame:
+    extended = rng.random() < 0.3
+    can_id = rng.randrange(1 << 29) if extended else rng.randrange(0x800)
+    fd = rng.random() < 0.6
+    size = rng.choice(FD_LENGTHS) if fd else rng.randrange(9)
+    data = bytes(rng.randrange(256) for _ in range(size))
+    t_us = 1_700_000_000_000_000 + rng.randrange(4_000_000_000)
+    return sim_candump.LogFrame(t_us, "vcan0", can_id, data, extended, rng.randrange(4) if fd else None)
+
+
+def _sim_line(frame: sim_candump.LogFrame) -> str:
+    t, channel, can_id, data, extended, flags = frame
+    if flags is None:
+        return sim_candump.format_line(0, t, channel, can_id, data, extended)
+    return sim_candump.format_fd_line(0, t, channel, can_id, data, flags, extended)
+
+
+def test_sim_lines_round_trip_and_read_as_the_firmware_reads_them() -> None:
+    rng = random.Random(11)
+    for _ in range(3000):
+        frame = _sim_frame(rng)
+        line = _sim_line(frame)
+        assert ("##" in line) is (frame.fd_flags is not None)
+        assert sim_candump.parse_frame(line) == frame
+        assert sim_candump.parse_line(line) == frame[:4]
+        key = frame.can_id | 0x8000_0000 if frame.extended else frame.can_id
+        assert parse_line(line.strip()) == (float(line[1 : line.index(")")]), key, frame.data)
+
+
+def test_sim_fd_line_is_candumps_form() -> None:
+    line = sim_candump.format_fd_line(1_000_000, 5, "can1", 0x100, bytes(range(24)))
+    assert line == f"(1.000005) can1 100##1{bytes(range(24)).hex().upper()}\n"
+    assert sim_candump.CANFD_BRS == 1 and sim_candump.CANFD_ESI == 2
+    ext = sim_candump.format_fd_line(0, 0, "x", 0x18FEF100, b"\x01", sim_candump.CANFD_ESI, True)
+    assert ext == "(0.000000) x 18FEF100##201\n"
+
+
+def test_sim_log_formatter_writes_the_fd_ids_as_fd_frames() -> None:
+    fmt = sim_candump.log_formatter(1_700_000_000_000_000, "vcan0", {0x100}, sim_candump.CANFD_BRS)
+    fd, classic = fmt(12, 0x100, bytes(24)), fmt(12, 0x101, bytes(8))
+    assert fd == f"(1700000000.000012) vcan0 100##1{'00' * 24}\n"
+    assert classic == f"(1700000000.000012) vcan0 101#{'00' * 8}\n"
+    assert sim_candump.parse_frame(fd).fd_flags == 1 and sim_candump.parse_frame(classic).fd_flags is None
+    plain = sim_candump.log_formatter(0, "vcan0")
+    assert plain(3, 0x100, b"\xab") == sim_candump.format_line(0, 3, "vcan0", 0x100, b"\xab")
+    assert sim_candump.log_formatter(0, "x", {0x100}, 0)(0, 0x100, b"") == "(0.000000) x 100##0\n"
+
+
+FD_ODD_LINES = [
+    "(1700000000.000000) vcan0 100##",  # no flags
+    "(1700000000.000000) vcan0 100##G00",
+    "(1700000000.000000) vcan0 100##1",  # flags, no data
+    "(1700000000.000000) vcan0 100##10",  # odd hex
+    "(1700000000.000000) vcan0 100##1" + "00" * 64,
+    "(1700000000.000000) vcan0 100##1" + "00" * 65,  # beyond 64 bytes
+    "(1700000000.000000) vcan0 100##F" + "0g" * 2,
+    "(1700000000.000000) vcan0 100###100",
+    "(1700000000.000000) vcan0 18FEF100##300 T",
+    "(1700000000.000000) vcan0 20000004##100",  # error frame
+    "(1700000000.000000) vcan0 100##1R",
+    "(1700000000.000000) vcan0 100##1 00",
+]
+
+
+def _stamp_is_candumps(line: str) -> bool:
+    stamp = line.strip()[1 : line.strip().find(")")] if ")" in line else ""
+    sec, _, frac = stamp.partition(".")
+    ok = sec.isdigit() and sec.isascii() and len(frac) == 6 and frac.isdigit() and frac.isascii()
+    return ok and float(stamp) <= 1e10
+
+
+def test_sim_reader_accepts_what_the_firmware_accepts() -> None:
+    """On every line with candump's timestamp form, the two readers accept the same frames."""
+    checked = 0
+    for raw in ODD_LINES + FD_ODD_LINES:
+        line = raw.strip()
+        if not line or not line.startswith("(") or not _stamp_is_candumps(line):
+            with pytest.raises(ValueError):
+                sim_candump.parse_frame(raw)
+            continue
+        firmware = parse_line(line)
+        try:
+            frame = sim_candump.parse_frame(raw)
+        except ValueError:
+            assert firmware is None or firmware is SKIP, raw
+        else:
+            key = frame.can_id | 0x8000_0000 if frame.extended else frame.can_id
+            assert firmware == (frame.t_us / 1e6, key, frame.data), raw
+        checked += 1
+    assert checked > 30

@@ -1,17 +1,18 @@
 """Offline run: simulate as fast as possible, write a candump -L log and the truth CSV.
 
 CAN FD frames are written as candump does, ``ID##<flags><data>`` (flags one hex digit:
-`frames.FD_FLAGS`), classic frames as ``ID#<data>``.
+`frames.FD_FLAGS`), classic frames as ``ID#<data>`` (`candump.log_formatter`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import TextIO
 
-from vcan_sim.candump import DEFAULT_EPOCH_S, line_formatter
+# format_fd_line is re-exported: vcan_sim.live takes it from here
+from vcan_sim.candump import DEFAULT_EPOCH_S, log_formatter
+from vcan_sim.candump import format_fd_line as format_fd_line
 from vcan_sim.frames import FD_FLAGS, FramePacker
 from vcan_sim.ideal import TRUTH_COLUMNS, truth_row
 from vcan_sim.simulation import Simulation
@@ -30,40 +31,6 @@ class RunStats:
     def speed_factor(self) -> float:
         """Simulated seconds per wall-clock second."""
         return self.simulated_s / self.wall_s if self.wall_s > 0.0 else float("inf")
-
-
-def format_fd_line(
-    epoch_us: int,
-    t_us: int,
-    channel: str,
-    can_id: int,
-    data: bytes,
-    flags: int = FD_FLAGS,
-    extended: bool = False,
-) -> str:
-    """One candump -L line of a CAN FD frame, ``(ts) channel ID##<flags><data>``, with its newline."""
-    us = epoch_us + t_us
-    ident = f"{can_id:08X}" if extended else f"{can_id:03X}"
-    return f"({us // 1_000_000}.{us % 1_000_000:06d}) {channel} {ident}##{flags:X}{data.hex().upper()}\n"
-
-
-def log_formatter(
-    epoch_us: int, channel: str, fd_ids: Collection[int] = ()
-) -> Callable[[int, int, bytes], str]:
-    """`candump.line_formatter` that writes the standard IDs in `fd_ids` as CAN FD frames."""
-    classic = line_formatter(epoch_us, channel)
-    if not fd_ids:
-        return classic
-    heads = {can_id: f" {channel} {can_id:03X}##{FD_FLAGS:X}" for can_id in fd_ids}
-
-    def fmt(t_us: int, can_id: int, data: bytes) -> str:
-        head = heads.get(can_id)
-        if head is None:
-            return classic(t_us, can_id, data)
-        sec, us = divmod(epoch_us + t_us, 1_000_000)
-        return f"({sec}.{us:06d}){head}{data.hex().upper()}\n"
-
-    return fmt
 
 
 def run_offline(
@@ -93,7 +60,7 @@ def run_offline(
 
     lines: list[str] = []
     append = lines.append
-    fmt = log_formatter(epoch_us, channel, [p.frame_id for p in packers.values() if p.is_fd])
+    fmt = log_formatter(epoch_us, channel, [p.frame_id for p in packers.values() if p.is_fd], FD_FLAGS)
     count = 0
     for t_us, can_id, data in stream.frames(duration_s, on_tick):
         count += 1
