@@ -28,7 +28,7 @@ from firmware_py.config import load_config, replace_bus
 from firmware_py.daemon import Daemon
 from firmware_py.notify import Notifier
 from firmware_py.persistence import load_state, save_state
-from firmware_py.states import EstState
+from firmware_py.states import EstReason, EstState
 from firmware_py.statesaver import StateSaver
 from tests.conftest import ROOT, SHIPPED_TOML
 from tests.fakeclock import THREAD_DEADLINE_S, FakeClock, wait_until
@@ -83,8 +83,9 @@ class FlakyBus:
     the reader has queued them: one period's frames before each step. Without, it receives nothing.
     """
 
-    def __init__(self, frames: list[tuple[int, bytes]] | None = None) -> None:
+    def __init__(self, frames: list[tuple[int, bytes]] | None = None, per_period: int = 6) -> None:
         self.failing = threading.Event()
+        self.per_period = per_period
         self.sent = 0
         self.refused = 0
         self.frames = frames or []
@@ -107,7 +108,7 @@ class FlakyBus:
         if not self.frames:
             return
         with self._cond:
-            for _ in range(6):
+            for _ in range(self.per_period):
                 key, data = self.frames[self.index % len(self.frames)]
                 self.index += 1
                 self._inbox.append(can.Message(arbitration_id=key, data=data, is_extended_id=False))
@@ -594,3 +595,27 @@ def test_reader_queues_frames_at_their_own_stamps(tmp_path) -> None:
     finally:
         link.close()
         ecu.shutdown()
+
+
+def test_a_trust_episode_is_logged_once(tmp_path, caplog, build_frame) -> None:
+    """A second sender on ENG_1 from the first period on (the real counter + 1, every period):
+    the message is distrusted within a few periods, the state is FAULT (INPUT_CONFLICT), and the
+    daemon logs the episode once, not once per frame or step."""
+    config = load_config(daemon_config(tmp_path, "unused"))
+    frames = []
+    for i, (key, data) in enumerate(valid_frames(build_frame)):
+        frames.append((key, data))
+        if i % 6 == 0:  # ENG_1: a forged copy with the next counter
+            counter = (i // 6 + 1) % 16
+            frames.append(
+                build_frame("ENG_1", {"EngSpeed": 1500.0, "EngTrqNetNom": 80.0, "EngRunning": 1}, counter)
+            )
+    bus = FlakyBus(frames, per_period=7)
+    daemon, clock = fake_daemon(config, bus=bus, persist=False)
+    clock.on_sleep.append(bus.deliver)
+    caplog.set_level("INFO", logger="torquecomp")
+    run(daemon, steps_s(100))
+    lines = [r.getMessage() for r in caplog.records if r.getMessage().startswith("trust: ")]
+    assert len(lines) == 1 and lines[0].startswith("trust: COUNTER_TWO_SENDERS (ENG_1)"), lines
+    assert daemon.comp.estimator.reason == EstReason.INPUT_CONFLICT
+    assert daemon.comp.codec.monitor.conflict_events == 1

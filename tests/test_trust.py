@@ -1,0 +1,209 @@
+"""The guarded estimate and the trust boundary end to end (docs/trust.md): a forgery that passes
+every check moves a converged Ĉ no faster than the slew limit; a distrusted message puts the state
+in FAULT with its own reason; authenticated commands act, are acknowledged, and are refused
+when forged or stale."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import pytest
+
+from firmware_py.config import Config, load_config
+from firmware_py.loop import NullSink, replay_frames
+from firmware_py.replay import RecordingLoop
+from firmware_py.states import CmdAck, EstReason, EstState
+from firmware_py.wiring import build_compensator
+from tests.conftest import ROOT
+from torquecomp_tools.bench.cases import Case, SimRun, simulate
+from vcan_sim.attacks import Command, Contract
+
+C_TRUE = 0.77
+
+
+@pytest.fixture(scope="module")
+def paper_run() -> SimRun:
+    return simulate(Case("paper", C_TRUE, 1.0, seed=3))  # a tuning seed
+
+
+def _replay(config: Config, frames, state: list[float] | None = None) -> RecordingLoop:
+    comp = build_compensator(config, NullSink(), loop_class=RecordingLoop)
+    if state is not None:
+        comp.estimator.import_state(state)
+    loop = comp.loop
+    assert isinstance(loop, RecordingLoop)
+    loop.attach_recorder()
+    replay_frames(loop, frames)
+    return loop
+
+
+def _with_guards(config: Config, slew: float, sigma: float) -> Config:
+    laws = dict(config.law_params)
+    laws["filtered_rls"] = dataclasses.replace(laws["filtered_rls"], outlier_sigma=sigma)
+    return dataclasses.replace(
+        config, estimator=dataclasses.replace(config.estimator, slew_rate_per_s=slew), law_params=laws
+    )
+
+
+def test_a_consistent_forgery_moves_a_converged_c_hat_no_faster_than_the_slew_limit(
+    shipped_config: Config, paper_run: SimRun
+) -> None:
+    """T'_e_net reported 1.5 times too high, with valid checksums and counters: exactly what C
+    falling to C/1.5 looks like, so no check can see it. A gateway that has converged on C (a
+    restored state, σ(Ĉ) well below `converged_uncertainty`) sees 10 s of it from 20 s: the
+    transmitted Ĉ moves by at most 0.001/s × 10 s; without the guards by far more."""
+    learned = [C_TRUE, 0.0, 1000.0, 0.0, 100.0, 1.0, 40.0]  # 1000 s of reference data
+    t_start = paper_run.frames[0][0]
+    t0, t1 = t_start + 20.0, t_start + 30.0
+    eng_1 = Contract.load()["ENG_1"]
+    forged = []
+    for t_s, can_id, data in paper_run.frames:
+        if can_id == eng_1.frame_id and t0 <= t_s < t1:
+            torque = eng_1.value(data, "EngTrqNetNom")
+            data = eng_1.with_checksum(eng_1.with_value(data, "EngTrqNetNom", 1.5 * torque))
+        forged.append((t_s, can_id, data))
+    restored = build_compensator(shipped_config, NullSink()).estimator
+    restored.import_state(learned)
+    assert restored.law.converged  # and so the slew limit holds from the first step
+    moves = {}
+    for name, config in (
+        ("guarded", shipped_config),
+        ("unguarded", _with_guards(shipped_config, 0.0, 0.0)),
+    ):
+        loop = _replay(config, forged, learned)
+        c = loop.columns["c_hat"]
+        ts = loop.columns["t_s"]
+        k0 = next(k for k, t in enumerate(ts) if t >= t0)
+        window = [abs(c[k] - c[k0]) for k in range(k0, len(c)) if ts[k] < t1]
+        moves[name] = max(window)
+        adapting = [loop.columns["state"][k] for k in range(k0, len(c)) if ts[k] < t1]
+        assert EstState.CONVERGED in adapting or EstState.ADAPTING in adapting  # the forgery was used
+    assert moves["guarded"] <= 0.001 * 10.0 + 1e-9
+    assert moves["unguarded"] > 0.02  # the forgery works on the law alone
+
+
+def test_a_second_sender_puts_the_state_in_fault_with_its_own_reason(
+    shipped_config: Config, paper_run: SimRun
+) -> None:
+    """The issue's attack (counter + 1, the real rate, torque ×2) from 20 s: FAULT with
+    INPUT_CONFLICT within a few frames, counted once on TQC_3, Ĉ held."""
+    eng_1 = Contract.load()["ENG_1"]
+    frames = []
+    for t_s, can_id, data in paper_run.frames:
+        frames.append((t_s, can_id, data))
+        if can_id == eng_1.frame_id and 20.0 <= t_s - paper_run.frames[0][0] < 25.0:
+            fake = eng_1.with_value(data, "EngTrqNetNom", 2.0 * eng_1.value(data, "EngTrqNetNom"))
+            fake = eng_1.with_checksum(eng_1.with_counter(fake, eng_1.next_counter(eng_1.counter(data))))
+            frames.append((t_s + 0.0005, can_id, fake))
+    loop = _replay(shipped_config, frames)
+    t0 = paper_run.frames[0][0]
+    ts = [t - t0 for t in loop.columns["t_s"]]
+    first = next(k for k, t in enumerate(ts) if t >= 20.0)
+    fault = next(k for k in range(first, len(ts)) if loop.columns["reason"][k] == EstReason.INPUT_CONFLICT)
+    assert ts[fault] - 20.0 < 0.1 and loop.columns["state"][fault] == EstState.FAULT
+    held = [loop.columns["c_hat"][k] for k in range(fault, len(ts)) if ts[k] < 25.0]
+    assert max(held) == min(held)
+    assert loop.codec.monitor.conflict_events == 1 and loop.codec.monitor.last_message == "ENG_1"
+
+
+# --- the authenticated contract ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fd(tmp_path_factory: pytest.TempPathFactory) -> tuple[Config, bytes, list[tuple[float, int, bytes]]]:
+    """The FD contract's configuration with a key file, and a signed paper run (seed 3)."""
+    import subprocess
+
+    d = tmp_path_factory.mktemp("fd")
+    key = bytes(range(16))
+    key_file = d / "secoc.key"
+    key_file.write_text(key.hex() + "\n")
+    os.chmod(key_file, 0o600)
+    text = (ROOT / "dbc/torquecomp_fd.toml").read_text()
+    text = text.replace('dbc = "torquecomp_p2_fd.dbc"', f'dbc = "{ROOT / "dbc/torquecomp_p2_fd.dbc"}"')
+    text = text.replace('key_file = ""', f'key_file = "{key_file}"')
+    toml = d / "fd.toml"
+    toml.write_text(text)
+    log = d / "fd.log"
+    subprocess.run(
+        ["vcan-sim", "--scenario", "paper", "--c-true", str(C_TRUE), "--seed", "3", "--duration", "30",
+         "--dbc", str(ROOT / "dbc/torquecomp_p2_fd.dbc"), "--key", str(key_file), "--log", str(log)],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    from firmware_py.logs import LogStats, read_frames
+
+    frames = [(f[0], f[1], f[2]) for f in read_frames(log, LogStats())]
+    return load_config(toml), key, frames
+
+
+def _commands(frames, coder, key: bytes, plan: list[tuple[float, int, float, int]]):
+    """`frames` with TQC_CMD frames (time from the start s, command, value, freshness) merged in."""
+    t0 = frames[0][0]
+    extra = []
+    for i, (at_s, command, value, freshness) in enumerate(plan):
+        payload = Command(coder, 0.0, command, value, key, freshness, counter=i % 16).payload()
+        extra.append((t0 + at_s, coder.frame_id, payload))
+    return sorted(frames + extra, key=lambda f: f[0])
+
+
+def test_authenticated_commands_act_and_are_acknowledged(fd) -> None:
+    config, key, frames = fd
+    coder = Contract.load(Path(config.contract.dbc))["TQC_CMD"]
+    plan = [  # (the paper scenario adapts from 4.8 s to 15.5 s and from 23.8 s on)
+        (6.0, 2, 0.0, 100),  # FREEZE
+        (10.0, 3, 0.0, 101),  # UNFREEZE
+        (20.0, 1, 1.2, 102),  # SET_C_HAT 1.2
+        (21.0, 1, 1.3, 102),  # the same freshness again: a replay
+        (23.5, 1, 2.0, 103),  # outside [c_min, c_max] (after the 2 s of distrust the replay began)
+    ]
+    loop = _replay(config, _commands(frames, coder, key, plan))
+    t0 = frames[0][0]
+    ts = [t - t0 for t in loop.columns["t_s"]]
+    c = loop.columns["c_hat"]
+    state = loop.columns["state"]
+
+    def at(t_s: float) -> int:
+        return next(k for k, t in enumerate(ts) if t >= t_s)
+
+    frozen = list(range(at(6.05), at(10.0)))
+    assert all(state[k] == EstState.HOLD for k in frozen) and len({c[k] for k in frozen}) == 1
+    assert all(loop.columns["reason"][k] == EstReason.NONE for k in frozen)
+    assert any(state[k] in (EstState.ADAPTING, EstState.CONVERGED) for k in range(at(10.05), at(15.0)))
+    assert c[at(20.02)] == 1.2 and c[at(21.5)] == 1.2
+    assert loop.cmd_events == 5 and loop.cmd_ack == CmdAck.REFUSED_VALUE
+    assert loop.codec.command_rx is not None and loop.codec.command_rx.accepted == 4  # the replay refused
+
+
+def test_forged_and_stale_commands_are_refused(fd) -> None:
+    config, key, frames = fd
+    coder = Contract.load(Path(config.contract.dbc))["TQC_CMD"]
+    forged = _commands(frames, coder, bytes(16), [(15.0, 1, 1.2, 500)])  # the wrong key
+    loop = _replay(config, forged)
+    assert loop.cmd_ack == CmdAck.REFUSED_AUTH and loop.cmd_events == 1
+    assert abs(loop.estimator.c_hat - 1.2) > 0.1
+    assert loop.codec.monitor.auth_failures == 1  # counted (TQC_3.AuthFailures)
+    stale = _commands(frames, coder, key, [(10.0, 2, 0.0, 7), (15.0, 3, 0.0, 7)])
+    loop = _replay(config, stale)
+    assert loop.cmd_ack == CmdAck.REFUSED_STALE and loop.estimator.frozen
+
+
+def test_a_forged_input_frame_on_the_authenticated_contract_is_never_used(fd) -> None:
+    config, _key, frames = fd
+    eng_1 = Contract.load(Path(config.contract.dbc))["ENG_1"]
+    t0 = frames[0][0]
+    out = []
+    for t_s, can_id, data in frames:
+        if can_id == eng_1.frame_id and 10.0 <= t_s - t0 < 12.0:
+            data = eng_1.with_checksum(
+                eng_1.with_value(data, "EngTrqNetNom", 2.0 * eng_1.value(data, "EngTrqNetNom") + 1)
+            )
+        out.append((t_s, can_id, data))
+    loop = _replay(config, out)
+    rx = next(r for r in loop.codec.rx.values() if r.name == "ENG_1")
+    assert rx.rejected[1] == 200  # every one of the 200 tampered frames refused for its MAC ("auth")
+    reasons = set(
+        loop.columns["reason"][k] for k, t in enumerate(loop.columns["t_s"]) if 10.05 <= t - t0 < 12.0
+    )
+    assert reasons == {EstReason.AUTH_FAILED}
