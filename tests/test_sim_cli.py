@@ -279,3 +279,81 @@ def test_live_command_line_stops_cleanly_on_sigterm(tmp_path: Path) -> None:
     lines = log.read_text().splitlines()
     assert len(lines) > 50
     parse_line(lines[-1])  # the log is complete up to its last line
+
+
+# -- vcan-sim attack: the live attacker as a first-word subcommand ------------------------------------
+
+
+def test_attack_help_is_the_attackers(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["attack", "--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: vcan-sim attack ") and "--track-counter" in out and "--mode" in out
+
+
+def test_simulator_help_names_the_attacker(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["--help"])
+    assert info.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: vcan-sim [-h] [--scenario NAME]") and "vcan-sim attack" in out
+
+
+@pytest.mark.parametrize(
+    ("args", "error"),
+    [
+        (["attack"], "the following arguments are required: --interface"),
+        (["attack", "--interface", "virtual", "--message", "NOPE"], "--message 'NOPE': not in"),
+        (["attack", "--interface", "virtual", "--rate", "0"], "--rate must lie in (0, 100]"),
+        (["attack", "--interface", "virtual", "--scenario", "paper"], "unrecognized arguments: --scenario"),
+    ],
+)
+def test_attack_bad_input_is_one_line_of_the_attacker_and_exit_2(
+    args: list[str], error: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("vcan-sim attack: error: ") and error in err, err
+
+
+@pytest.mark.parametrize("args", [["--duration", "1", "attack"], ["--scenario", "attack", "--log", "x.log"]])
+def test_attack_elsewhere_than_first_is_the_simulators_input(
+    args: list[str], capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Only the first word selects the attacker: the simulator's command lines keep their meaning."""
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vcan-sim: error: ") and err.count("\n") == 1, err
+
+
+def test_console_script_runs_the_attacker() -> None:
+    exe = Path(sys.executable).with_name("vcan-sim")
+    proc = subprocess.run([str(exe), "attack", "--help"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.startswith("usage: vcan-sim attack "), proc.stderr
+    proc = subprocess.run(
+        [str(exe), "attack", "--interface", "virtual", "--duration", "-1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and proc.stderr == (
+        "vcan-sim attack: error: --duration must be a positive number of seconds\n"
+    )
+
+
+def test_without_argv_the_command_line_is_read_from_sys_argv(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = tmp_path / "run.log"
+    monkeypatch.setattr(sys, "argv", ["vcan-sim", "--duration", "1", "--log", str(log)])
+    assert main() == 0 and len(log.read_text().splitlines()) == 600
+    monkeypatch.setattr(sys, "argv", ["vcan-sim", "attack", "--help"])
+    with pytest.raises(SystemExit) as info:
+        main()
+    assert info.value.code == 0 and capsys.readouterr().out.startswith("usage: vcan-sim attack ")

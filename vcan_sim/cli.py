@@ -1,5 +1,8 @@
 """`vcan-sim`: the driveline simulator playing the ECUs, offline into a log or live on a bus.
 
+`vcan-sim attack ...` (the first word) is the live attacker of `vcan_sim.attack` instead: a second
+sender on a bus; every other command line is the simulator's, as before.
+
 Exit status: 0 done, 2 bad input (one line on stderr, no traceback), 1 a runtime failure (the bus
 cannot be opened, a file cannot be written).
 """
@@ -35,8 +38,13 @@ from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour
 
 PROG = "vcan-sim"
+#: The subcommand word of the live attacker (`vcan_sim.attack`).
+ATTACK = "attack"
 
 _EPILOG = """\
+Live attacker: vcan-sim attack --interface virtual|socketcan [--message ENG_1] [--mode spoof|replay] ...
+joins a bus as a second sender of one message, spoofed or replayed (vcan-sim attack --help).
+
 C drift: --c-true 1.0:0.85 goes linearly from 1.00 at t = 0 to 0.85 at the end of the run.
 Grade:   --grade-percent 3 (constant) or 0:0,20:4,40:0 (time s:percent, linear between points).
 
@@ -78,7 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     """The command-line parser."""
     p = _Parser(
         prog=PROG,
-        description="P2-hybrid driveline plant playing the ECUs of the torquecomp bus contract.",
+        description=(
+            "P2-hybrid driveline plant playing the ECUs of the torquecomp bus contract.\n"
+            "The live attacker, a second sender on a bus: vcan-sim attack [options] (--help there)."
+        ),
         epilog=_EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -212,7 +223,12 @@ def _open(stack: ExitStack, path: str | None) -> TextIO | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status."""
+    """Run the command line; returns the exit status. A first word `attack` runs `vcan-sim attack`."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == [ATTACK]:
+        from vcan_sim import attack  # only the attacker needs it
+
+        return attack.main(argv[1:])
     args = build_parser().parse_args(argv)
     scenario, bus_config, duration = _config(args)
     packers = _packers(args)
