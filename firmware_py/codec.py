@@ -20,7 +20,7 @@ reason and message.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -104,7 +104,7 @@ def load_contract_key(contract: ContractConfig) -> bytes | None:
         return load_key(path)
     except KeyFileError as exc:
         raise ConfigError(
-            str(path), "contract.auth.key_file", str(exc), "a key file only its owner can read"
+            str(path), "contract.auth.key_file", str(exc), "a key file only the service can read"
         ) from None
 
 
@@ -130,10 +130,13 @@ class FrameCodec:
         dbc_file: str = "",
         key: bytes | None = None,
         freshness_start: int = 1,
+        rate_limits: Mapping[str, tuple[float, float, int]] | None = None,
+        rate_sink: Callable[[int, float], None] | None = None,
     ) -> None:
         """`key`: the SecOC key for `contract.auth` (`load_contract_key`); `freshness_start`: the
         first freshness value of the signed output messages (a gateway: its wall clock in µs, so
-        that a restart never reuses one)."""
+        that a restart never reuses one); `rate_limits`, `rate_sink`: the plausibility checks'
+        rates of change, checked on every sample by the decoders (`codegen.compile_decoder`)."""
         self.dbc = dbc
         self._key = key
         self._freshness_start = freshness_start
@@ -186,19 +189,27 @@ class FrameCodec:
                 contract.rate_burst_frames + 1.0,  # a burst of that many, and one cycle's jitter
                 rx.verifier.verify if rx.verifier is not None else None,
                 watch=contract.monitor_inputs,
+                rate_limits=rate_limits if target is self.measurement else None,
+                rate_sink=rate_sink,
             )
             rx.decode = decoder
             self.decoders[rx.key] = decoder
         #: `check_timeouts` without its call layer (the loop calls it every step).
-        self.timeout_check: TimeoutCheck = compile_timeout_check(self._rx_list, self)
+        self.timeout_check: TimeoutCheck = compile_timeout_check(self._rx_list, self, self.monitor)
 
     @classmethod
     def from_contract(
-        cls, contract: ContractConfig, vehicle: VehicleParams, freshness_start: int = 1
+        cls,
+        contract: ContractConfig,
+        vehicle: VehicleParams,
+        freshness_start: int = 1,
+        rate_limits: Mapping[str, tuple[float, float, int]] | None = None,
+        rate_sink: Callable[[int, float], None] | None = None,
     ) -> FrameCodec:
         """Load the contract's DBC (and key, `load_contract_key`) and compile the mapping."""
         key = load_contract_key(contract)
-        return cls(load_dbc(contract.dbc), contract, vehicle, str(contract.dbc), key, freshness_start)
+        dbc = load_dbc(contract.dbc)
+        return cls(dbc, contract, vehicle, str(contract.dbc), key, freshness_start, rate_limits, rate_sink)
 
     # -- building ---------------------------------------------------------------------------------------
 

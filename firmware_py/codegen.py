@@ -20,7 +20,7 @@ cachegrind (docs/perf.md), since wall-clock time on a shared machine varies by �
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -147,14 +147,22 @@ def compile_decoder(
     burst_frames: float,
     verify: Any = None,
     watch: bool = True,
+    rate_limits: Mapping[str, tuple[float, float, int]] | None = None,
+    rate_sink: Callable[[int, float], None] | None = None,
 ) -> Decoder:
     """The decoder of `rx`, writing into `m`; `combine_net` recomputes T'_e_net from its parts.
 
-    Every frame that passes the checksum feeds `monitor` (`firmware_py.monitor`): a token bucket
-    filling at `rate_per_s` tokens/s up to `burst_frames`, and the counter patterns of two senders.
+    Every frame that passes the checksum feeds `monitor` (`firmware_py.monitor`): the rate (at most
+    `rate_per_s` frames/s, `burst_frames` at once) and the counter patterns of two senders.
     `verify(data) -> status` (0: authentic and fresh, 1: MAC failed, 2: stale), when given, runs
     right after the length check, before anything of the payload is read. `watch` False leaves
-    the rate and the counter patterns unwatched."""
+    the rate and the counter patterns unwatched.
+
+    `rate_limits` (quantity -> (largest rate of change, SI/s; step tolerance, SI; TrustFault
+    code), from `firmware_py.plausibility.PlausibilityMonitor.rate_limits`): each sample of such
+    a quantity is compared with the previous one of its message, |Δ| > rate·Δt + tolerance is
+    reported to `rate_sink(code, t_s)` (the frame is still used: the plausibility monitor holds
+    the fault, and the estimator does not adapt on it)."""
     lines = ["def decode(data, t_s):"]
     emit = lines.append
     emit(f"    if len(data) != {rx.length}:")
@@ -187,37 +195,43 @@ def compile_decoder(
             emit(f"    if {_bits(_word(cf.big_endian), cf.shift, cf.mask)} != {expected}:")
         emit(f"        rejected[{_CHECKSUM}] += 1")
         emit("        return False")
+    distrusted = watch or verify is not None  # a message the monitor may distrust
+
+    def reject_if_distrusted(indent: str) -> None:
+        if distrusted:
+            emit(f"{indent}if t_s < rx.distrust_until_s:")
+            emit(f"{indent}    rejected[{_CONFLICT}] += 1")
+            emit(f"{indent}    return False")
+
     if watch:
-        _emit_watch(rx, emit, rate_per_s, burst_frames)
-    if watch or verify is not None:
-        emit("    if t_s < rx.distrust_until_s:")
-        emit(f"        rejected[{_CONFLICT}] += 1")
-        if rx.check_counter and watch:
-            emit("        rx.last_counter = counter")
-        elif rx.check_counter:
-            kf = rx.counter_field
-            assert kf is not None
-            emit(f"        rx.last_counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
-        emit("        return False")
-    if rx.check_counter:
+        _emit_rate(emit, rate_per_s, burst_frames)
+    if not rx.check_counter:
+        reject_if_distrusted("    ")
+    else:
         kf = rx.counter_field
         assert kf is not None
         inline = type(rx.profile).next_counter is IntegrityProfile.next_counter
-        successor = (
-            f"(last + {rx.profile.counter_step}) % {rx.counter_modulus}"
-            if inline
-            else f"next_counter(last, {rx.counter_modulus})"
-        )
+
+        def succ(x: str) -> str:
+            return (
+                f"({x} + {rx.profile.counter_step}) % {rx.counter_modulus}"
+                if inline
+                else f"next_counter({x}, {rx.counter_modulus})"
+            )
+
         limit = rx.counter_limit
-        if not watch:
-            emit(f"    counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
-            emit("    last = rx.last_counter")
+        emit(f"    counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
+        emit("    last = rx.last_counter")
         emit("    rx.last_counter = counter")
+        if watch:
+            emit("    prev = rx.prev_counter")
+            emit("    rx.prev_counter = last")
         # the expected successor first (the common case, one branch); an inline successor with a
         # step that is not a multiple of the modulus never equals `last`, another might
         repeat_possible = not inline or rx.profile.counter_step % rx.counter_modulus == 0
         not_repeat = " and counter != last" if repeat_possible else ""
-        emit(f"    if counter == {successor} and last >= 0{not_repeat}:")
+        emit(f"    if counter == {succ('last')} and last >= 0{not_repeat}:")
+        reject_if_distrusted("        ")
         emit("        fail = rx.counter_fail")
         emit("        if fail:")
         emit("            fail -= 1")
@@ -226,6 +240,15 @@ def compile_decoder(
         emit(f"                rejected[{_COUNTER}] += 1")
         emit("                return False")
         emit("    elif last >= 0:")
+        if watch:
+            # the counter patterns of two senders, off the common path
+            emit("        if prev >= 0:")
+            emit("            if counter == last:")
+            emit(f"                if last == {succ('prev')}:")
+            emit(f"                    evidence(rx, t_s, {COUNTER_TWO_SENDERS})")
+            emit(f"            elif counter == {succ('prev')}:")
+            emit(f"                evidence(rx, t_s, {COUNTER_INTERLEAVED})")
+        reject_if_distrusted("        ")
         emit(f"        fail = min(rx.counter_fail + 1, {limit})")
         emit("        rx.counter_fail = fail")
         emit("        if counter == last:")
@@ -235,9 +258,11 @@ def compile_decoder(
         emit(f"        if fail >= {limit}:")
         emit(f"            rejected[{_COUNTER}] += 1")
         emit("            return False")
-        emit(f"    elif rx.counter_fail >= {limit}:")
-        emit(f"        rejected[{_COUNTER}] += 1")
-        emit("        return False")
+        emit("    else:")
+        reject_if_distrusted("        ")
+        emit(f"        if rx.counter_fail >= {limit}:")
+        emit(f"            rejected[{_COUNTER}] += 1")
+        emit("            return False")
     constants: dict[str, Any] = {
         "rx": rx,
         "rejected": rx.rejected,
@@ -306,6 +331,23 @@ def compile_decoder(
             emit(f"    if {' or '.join(limits)}:")
             emit(f"        rejected[{_RANGE}] += 1")
             emit("        return False")
+    rated = [
+        (i, f, rate_limits[f.quantity])
+        for i, f in enumerate(rx.fields)
+        if rate_limits and f.quantity in rate_limits
+    ]
+    if rated and rate_sink is not None:
+        constants["rate"] = rate_sink
+        emit("    dt = t_s - rx.last_rx_s  # since this message's previous sample (inf: none)")
+        bounds: dict[tuple[float, float], str] = {}
+        for i, f, (per_s, tolerance, code) in rated:
+            name = bounds.get((per_s, tolerance))
+            if name is None:
+                name = bounds[(per_s, tolerance)] = f"lim{len(bounds)}"
+                emit(f"    {name} = dt * {per_s!r} + {tolerance!r}")
+            emit(f"    d = v{i} - m.{f.quantity}")
+            emit(f"    if d > {name} or d < -{name}:")
+            emit(f"        rate({code}, t_s)")
     for i, f in enumerate(rx.fields):
         # an integer quantity: `int()` unless the value is the raw integer itself
         already_int = i in tabled or (not f.lookup and not f.is_float and f.gain == 1.0 and f.bias == 0.0)
@@ -331,54 +373,33 @@ def compile_decoder(
     return decoder
 
 
-def _emit_watch(rx: RxMessage, emit: Callable[[str], None], rate_per_s: float, burst_frames: float) -> None:
-    """Emit the input monitor's part of a decoder (`firmware_py.monitor`): the token bucket and,
-    with a counter, its value (`counter`, `last`) and the two senders' counter patterns."""
-    # the rate monitor: one token per frame from a bucket refilled at the tolerated rate
-    emit(f"    tokens = rx.tokens + (t_s - rx.bucket_t_s) * {rate_per_s!r}")
-    emit("    rx.bucket_t_s = t_s")
-    emit(f"    if tokens > {burst_frames!r}:")
-    emit(f"        tokens = {burst_frames!r}")
-    emit("    if tokens < 1.0:  # also NaN")
-    emit("        rx.tokens = 0.0")
+def _emit_rate(emit: Callable[[str], None], rate_per_s: float, burst_frames: float) -> None:
+    """Emit the input monitor's rate check of a decoder (`firmware_py.monitor`): the generic cell
+    rate algorithm (GCRA, the virtual scheduling of ITU-T I.371): a frame conforms unless it comes
+    more than `burst_frames` - 1 increments before its theoretical arrival time (`rx.tat`); a
+    conforming one moves it on by one increment, 1 / `rate_per_s`."""
+    increment = 1.0 / rate_per_s
+    emit("    tat = rx.tat")
+    emit("    if tat < t_s:")
+    emit(f"        rx.tat = t_s + {increment!r}")
+    emit(f"    elif tat - t_s > {(burst_frames - 1.0) * increment!r}:")
     emit(f"        evidence(rx, t_s, {RATE})")
     emit("    else:")
-    emit("        rx.tokens = tokens - 1.0")
-    if not rx.check_counter:
-        return
-    kf = rx.counter_field
-    assert kf is not None
-    inline = type(rx.profile).next_counter is IntegrityProfile.next_counter
-
-    def succ(x: str) -> str:
-        return (
-            f"({x} + {rx.profile.counter_step}) % {rx.counter_modulus}"
-            if inline
-            else f"next_counter({x}, {rx.counter_modulus})"
-        )
-
-    emit(f"    counter = {_bits(_word(kf.big_endian), kf.shift, kf.mask)}")
-    emit("    last = rx.last_counter")
-    emit("    prev = rx.prev_counter")
-    emit("    rx.prev_counter = last")
-    # the counter patterns of two senders, off the common path (the successor)
-    emit(f"    if last >= 0 and counter != {succ('last')} and prev >= 0:")
-    emit("        if counter == last:")
-    emit(f"            if last == {succ('prev')}:")
-    emit(f"                evidence(rx, t_s, {COUNTER_TWO_SENDERS})")
-    emit(f"        elif counter == {succ('prev')}:")
-    emit(f"            evidence(rx, t_s, {COUNTER_INTERLEAVED})")
+    emit(f"        rx.tat = tat + {increment!r}")
 
 
-def compile_timeout_check(messages: Sequence[RxMessage], codec: TimeoutFlags) -> TimeoutCheck:
+def compile_timeout_check(
+    messages: Sequence[RxMessage], codec: TimeoutFlags, monitor: InputMonitor
+) -> TimeoutCheck:
     """`check(now_s)`: `FrameCodec.check_timeouts` as straight-line code over `messages`, one block
     per message with its late and timeout thresholds (s) and counter limit as literals; it counts
     the events in ``codec.timeout_events`` and sets ``codec.all_fresh``, ``all_valid`` and
     ``all_current``, and ``codec.distrust`` to the gravest `EstReason` value of the messages
-    distrusted at `now_s` (0: none; a distrusted message is not valid)."""
-    lines = ["def check(now_s):", "    current = fresh = valid = True", "    distrust = 0"]
+    distrusted at `now_s` (0: none; a distrusted message is not valid: `monitor.distrust_at`,
+    called only while some message is, `monitor.until_s`)."""
+    lines = ["def check(now_s):", "    current = fresh = valid = True"]
     emit = lines.append
-    namespace: dict[str, Any] = {"codec": codec}
+    namespace: dict[str, Any] = {"codec": codec, "monitor": monitor, "distrust_at": monitor.distrust_at}
     for i, rx in enumerate(messages):
         r = f"rx{i}"
         namespace[r] = rx
@@ -395,11 +416,11 @@ def compile_timeout_check(messages: Sequence[RxMessage], codec: TimeoutFlags) ->
         emit("        fresh = valid = False")
         emit(f"    elif {r}.counter_fail >= {rx.counter_limit}:")
         emit("        valid = False")
-        emit(f"    if now_s < {r}.distrust_until_s:")
-        emit("        valid = False")
-        emit(f"        if {r}.distrust_reason > distrust:")
-        emit(f"            distrust = {r}.distrust_reason")
-    emit("    codec.distrust = distrust")
+    emit("    if now_s < monitor.until_s:  # some message is distrusted")
+    emit("        valid = False")
+    emit("        codec.distrust = distrust_at(now_s)")
+    emit("    else:")
+    emit("        codec.distrust = 0")
     emit("    codec.all_fresh = fresh")
     emit("    codec.all_valid = valid")
     emit("    codec.all_current = current and fresh")

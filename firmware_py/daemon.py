@@ -87,7 +87,9 @@ class Daemon:
         self.on_step = on_step
         self._external_bus = bus
         self.comp = self._build(config)
-        self.link = BusLink(config, self.comp.codec.mapped_keys(), bus=bus, clock=clock)
+        self.link = BusLink(
+            config, self.comp.codec.mapped_keys(), bus=bus, clock=clock, fd=self.comp.codec.has_fd
+        )
         self.comp.loop.sink = self.link
         self.timing = Timing([0.0] * 65536)
         self.saver: StateSaver | None = None
@@ -155,9 +157,11 @@ class Daemon:
             except ValueError:
                 log.warning("reload: law state could not be carried over; C^ from C^0")
         # frame_timestamps is read by the reader as it goes: no reason to reopen the bus
-        bus_changed = dataclasses.replace(config.bus, frame_timestamps=False) != dataclasses.replace(
-            self.config.bus, frame_timestamps=False
-        )
+        bus_changed = (
+            dataclasses.replace(config.bus, frame_timestamps=False)
+            != dataclasses.replace(self.config.bus, frame_timestamps=False)
+            or comp.codec.has_fd != self.link.fd
+        )  # a contract of CAN FD frames needs an FD bus
         priority = config.loop.realtime_priority
         if priority != self.config.loop.realtime_priority:  # reload runs on the loop's thread
             self._set_priority(priority)
@@ -168,6 +172,7 @@ class Daemon:
         self.link.config = config
         if bus_changed and self._external_bus is None:
             self.link.keys = comp.codec.mapped_keys()
+            self.link.fd = comp.codec.has_fd
             self.link.drop_bus("configuration reloaded with new bus settings")
         log.info(
             "configuration reloaded from %s (law %s, C^ %.4f)",

@@ -212,7 +212,6 @@ class RxMessage:
     __slots__ = (
         "accepted",
         "arbitration_id",
-        "bucket_t_s",
         "check",
         "check_checksum",
         "check_counter",
@@ -248,9 +247,9 @@ class RxMessage:
         "profile",
         "rejected",
         "source",
+        "tat",
         "timeout_s",
         "timeouts",
-        "tokens",
         "verifier",
     )  # fmt: skip
 
@@ -303,9 +302,8 @@ class RxMessage:
         self.last_rx_s = -math.inf
         self.fresh = False
         self.prev_counter = -1  # the counter before `last_counter`
-        # the rate monitor's token bucket (`firmware_py.monitor`): tokens and their time, s
-        self.tokens = 0.0
-        self.bucket_t_s = -math.inf
+        # the rate monitor's theoretical arrival time of the next frame (`firmware_py.monitor`), s
+        self.tat = -math.inf
         #: Two-sender evidence by kind (`TrustFault` code -> count), its decaying score and time (s).
         self.evidence = [0] * 8
         self.evidence_score = 0.0

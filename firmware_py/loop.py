@@ -43,6 +43,10 @@ _CMD_REFUSED_STALE = int(CmdAck.REFUSED_STALE)
 _CMD_REFUSED_VALUE = int(CmdAck.REFUSED_VALUE)
 
 _IMPLAUSIBLE = int(EstReason.IMPLAUSIBLE)
+_R_ENGINE_OFF = EstReason.ENGINE_OFF
+_R_CLUTCH_NOT_LOCKED = EstReason.CLUTCH_NOT_LOCKED
+_R_GBX_CLUTCH_OPEN = EstReason.GBX_CLUTCH_OPEN
+_R_NO_GEAR = EstReason.NO_GEAR
 _OUTLIER = int(TrustFault.OUTLIER)
 _TIME_BACKWARDS = int(TrustFault.TIME_BACKWARDS)
 
@@ -60,6 +64,8 @@ class PlausibilityCheck(Protocol):
     fault: int
 
     def check(self, m: Measurement, t_s: float) -> int: ...
+
+    def restart(self) -> None: ...
 
 
 class NullSink:
@@ -174,6 +180,7 @@ class CompensatorLoop:
         self._cmd_stale = 0
         self._cmd_auth = 0
         self._trust_seen = (0, 0, 0, 0)
+        self._plausibility_idle = False
 
     def receive(self, key: int, data: bytes | bytearray, t_s: float) -> bool:
         """Decode one received frame (see `FrameCodec.decode`). True if accepted."""
@@ -187,17 +194,21 @@ class CompensatorLoop:
         m = codec.measurement
         distrust = codec.distrust
         plausibility = self.plausibility
-        if plausibility is not None and plausibility.check(m, t_s) and distrust < _IMPLAUSIBLE:
-            distrust = _IMPLAUSIBLE
+        if plausibility is not None:
+            # only while the estimator could adapt soon: with the engine off, the engine clutch
+            # not locked, the gearbox clutch open or no gear, Ĉ is held whatever the inputs say
+            r = est.reason
+            if r is _R_ENGINE_OFF or r is _R_CLUTCH_NOT_LOCKED or r is _R_GBX_CLUTCH_OPEN or r is _R_NO_GEAR:
+                self._plausibility_idle = True
+            else:
+                if self._plausibility_idle:
+                    plausibility.restart()
+                    self._plausibility_idle = False
+                if plausibility.check(m, t_s) and distrust < _IMPLAUSIBLE:
+                    distrust = _IMPLAUSIBLE
         cmd_rx = self._cmd_rx
         if cmd_rx is not None and (cmd_rx.accepted, sum(cmd_rx.rejected)) != self._cmd_seen:
             self._command(cmd_rx)
-        law = est.law
-        events = codec.monitor.episodes + law.outlier_events + self.time_jumps
-        if plausibility is not None:
-            events += plausibility.events
-        if events != self.trust_events:
-            self._trust_event(events)
         self.aligner.align(m, t_s, self.aligned)
         est.step(
             self.aligned,
@@ -216,6 +227,13 @@ class CompensatorLoop:
         out.excitation = est.excitation
         steps = self.steps
         if steps % self._diag_every == 0:  # the diagnostic counters only when a frame carries them
+            # a new trust episode (TQC_3, and the daemon's log line): looked for at the diagnostic
+            # frames' cadence, never more than their period late
+            events = codec.monitor.episodes + est.law.outlier_events + self.time_jumps
+            if plausibility is not None:
+                events += plausibility.events
+            if events != self.trust_events:
+                self._trust_event(events)
             out.rejected_frames = codec.rejected_total()
             out.timeout_events = codec.timeout_events
             out.overruns = self.overruns

@@ -5,11 +5,12 @@ checks; what gives a second sender away is the pattern its frames make with the 
 generated decoders (`firmware_py.codegen`) watch every frame that passed its checksum and report
 evidence here:
 
-- ``RATE``: a token bucket per message fills at (1 + `rate_tolerance`) / cycle time and holds at
-  most `rate_burst_frames`; each frame takes one token. A frame that finds less than one is
-  evidence: a sender at the nominal rate with jitter, or frames handed over in a burst after a
-  delay of up to `rate_burst_frames` cycles, never empties it; a second sender at the same rate
-  empties it after about `rate_burst_frames` cycles, one at ten times the rate at once.
+- ``RATE``: the generic cell rate algorithm per message (GCRA, the virtual scheduling of ITU-T
+  I.371; a token bucket in another form): frames may come every cycle / (1 + `rate_tolerance`)
+  and up to `rate_burst_frames` + 1 at once; an earlier frame is evidence. A sender at the
+  nominal rate with jitter, or frames handed over together after a stall of up to
+  `rate_burst_frames` cycles, never trips it; a second sender at the same rate does within
+  about ten cycles, one at ten times the rate at once.
 - ``COUNTER_TWO_SENDERS``: a counter that repeats the previous one right after that one was the
   successor of its own predecessor (c, c+1, c+1): what a second sender that sends "the real
   counter + 1" makes of every real frame. A stuck counter repeats too, but makes this pattern
@@ -60,6 +61,7 @@ class InputMonitor:
     """
 
     __slots__ = (
+        "_distrusted",
         "auth_failures",
         "conflict_events",
         "episodes",
@@ -68,6 +70,7 @@ class InputMonitor:
         "last_message",
         "memory_s",
         "quiet_s",
+        "until_s",
     )
 
     def __init__(self, contract: ContractConfig) -> None:
@@ -79,6 +82,17 @@ class InputMonitor:
         self.auth_failures = 0
         self.last_message = ""
         self.last_code = 0
+        #: The latest end of any message's distrust, s (the timeout check's one test per step).
+        self.until_s = -math.inf
+        self._distrusted: list[RxMessage] = []  # every message ever distrusted (a few at most)
+
+    def distrust_at(self, now_s: float) -> int:
+        """The gravest `EstReason` value of the messages distrusted at `now_s` (0: none)."""
+        gravest = 0
+        for rx in self._distrusted:
+            if now_s < rx.distrust_until_s and rx.distrust_reason > gravest:
+                gravest = rx.distrust_reason
+        return gravest
 
     def evidence(self, rx: RxMessage, t_s: float, code: int) -> None:
         """One event of two-sender evidence `code` on `rx` at receive time `t_s` (s)."""
@@ -113,14 +127,18 @@ class InputMonitor:
         until = t_s + self.quiet_s
         if until > rx.distrust_until_s:
             rx.distrust_until_s = until
+        if until > self.until_s:
+            self.until_s = until
+        if rx not in self._distrusted:
+            self._distrusted.append(rx)
 
     def restart(self, rx: RxMessage) -> None:
         """Forget `rx`'s timing (after the receive times jumped back): bucket, evidence, distrust."""
-        rx.tokens = 0.0
-        rx.bucket_t_s = -math.inf
+        rx.tat = -math.inf
         rx.evidence_score = 0.0
         rx.evidence_t_s = -math.inf
         rx.distrust_until_s = -math.inf
         rx.distrust_reason = 0
+        self.until_s = max((r.distrust_until_s for r in self._distrusted), default=-math.inf)
         rx.prev_counter = -1
         rx.last_counter = -1

@@ -371,6 +371,17 @@ class PlausibilityMonitor:
 
     def reset(self) -> None:
         """Back to the state after construction: no history, no fault, counters and peaks zero."""
+        for i in range(len(CHECKS)):
+            self.counts[i] = 0
+            self.peaks[i] = 0.0
+        self.events = 0
+        self.last_fault = 0
+        self.restart()
+
+    def restart(self) -> None:
+        """Forget the history and any fault held, keep the counters, peaks and episodes: after a
+        time in which `check` was not called (the loop calls it only while the estimator could
+        adapt), so that no check compares across the gap."""
         for tr in (*self._wheel, self._engine, self._motor, self._shaft):
             tr.reset()
         self._engine_torque.reset()
@@ -379,12 +390,7 @@ class PlausibilityMonitor:
             st.reset()
         self._st_engine_torque.reset()
         self._st_motor_torque.reset()
-        for i in range(len(CHECKS)):
-            self.counts[i] = 0
-            self.peaks[i] = 0.0
-        self.events = 0
         self.fault = 0
-        self.last_fault = 0
         self._last_violation = -math.inf
         self._last_call = math.nan
         self._eng_lock_since = math.nan

@@ -52,13 +52,21 @@ def build_compensator(
     """Codec from the contract, estimator from the vehicle and estimator settings, loop around both.
 
     `freshness_start`: the first freshness value of the signed output messages (`FrameCodec`)."""
-    codec = FrameCodec.from_contract(config.contract, config.vehicle, freshness_start)
-    estimator = Estimator(config.vehicle, config.estimator, config.law_params[config.estimator.law])
     plausibility = None
     if config.plausibility is not None:
         supplied = set(config.contract.inputs)
         if "engine_torque_nominal_nm" not in supplied and "engine_torque_indicated_nm" in supplied:
             supplied.add("engine_torque_nominal_nm")  # combined from its parts by the codec
         plausibility = PlausibilityMonitor(config.vehicle, config.plausibility, supplied)
+    # the rates of change are checked on every sample, by the decoders
+    rate_limits = getattr(plausibility, "rate_limits", None)
+    codec = FrameCodec.from_contract(
+        config.contract,
+        config.vehicle,
+        freshness_start,
+        rate_limits() if rate_limits is not None else None,
+        getattr(plausibility, "report", None),
+    )
+    estimator = Estimator(config.vehicle, config.estimator, config.law_params[config.estimator.law])
     loop = (loop_class or CompensatorLoop)(codec, estimator, config.loop.period_s, sink, plausibility)
     return Compensator(config, codec, estimator, loop)

@@ -128,4 +128,4 @@ def test_the_monitor_can_be_turned_off(shipped_config, build_frame) -> None:
     codec = unwatched_codec(shipped_config)
     frames = [(1.0, *build_frame("ENG_1", {"EngSpeed": 1500.0}, i % 16)) for i in range(100)]
     assert all(_feed(codec, frames))
-    assert "tokens" not in _rx(codec).source
+    assert "tat" not in _rx(codec).source
