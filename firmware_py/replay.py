@@ -16,7 +16,7 @@ from .errors import LogFormatError, TorquecompError
 from .logs import LogStats, read_frame_blocks
 from .loop import CompensatorLoop, replay_frames
 from .progress import Progress
-from .states import EstReason, EstState
+from .states import EstReason, EstState, TrustFault
 from .wiring import Compensator, build_compensator
 
 #: Columns of trajectory.csv, in order (SI units; state and reason as DBC codes).
@@ -93,11 +93,31 @@ class ReplayResult:
             "adapting_steps": est.adapting_steps,
             "adapt_periods": est.adapt_periods,
             "rejected": codec.rejection_counts(),
+            "trust": self.trust(),
             "malformed_lines": self.stats.malformed,
             "skipped_frames": self.stats.skipped,
             "read_error": self.stats.error or None,
             "schedule_jumps": self.schedule_jumps,
             "elapsed_s": self.elapsed_s,
+        }
+
+
+    def trust(self) -> dict[str, Any]:
+        """The trust boundary's episode counters (TQC_3) and the latest fault's check."""
+        comp = self.compensator
+        loop = comp.loop
+        monitor = comp.codec.monitor
+        law = comp.estimator.law
+        plausibility = loop.plausibility
+        return {
+            "conflict_events": monitor.conflict_events,
+            "auth_failures": monitor.auth_failures,
+            "implausible_events": plausibility.events if plausibility is not None else 0,
+            "outlier_events": law.outlier_events,
+            "outlier_refusals": law.outlier_refusals,
+            "time_jumps": loop.time_jumps,
+            "trust_fault": TrustFault(loop.trust_fault).name,
+            "trust_source": loop.trust_source,
         }
 
 
