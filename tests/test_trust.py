@@ -14,7 +14,7 @@ import pytest
 from firmware_py.config import Config, load_config
 from firmware_py.loop import NullSink, replay_frames
 from firmware_py.replay import RecordingLoop
-from firmware_py.states import CmdAck, EstReason, EstState
+from firmware_py.states import CmdAck, EstReason, EstState, TrustFault
 from firmware_py.wiring import build_compensator
 from tests.conftest import ROOT
 from torquecomp_tools.bench.cases import Case, SimRun, simulate
@@ -207,3 +207,54 @@ def test_a_forged_input_frame_on_the_authenticated_contract_is_never_used(fd) ->
         loop.columns["reason"][k] for k, t in enumerate(loop.columns["t_s"]) if 10.05 <= t - t0 < 12.0
     )
     assert reasons == {EstReason.AUTH_FAILED}
+
+
+def test_time_going_back_is_counted_and_restarts_the_inputs_and_the_stretch(
+    shipped_config: Config, paper_run: SimRun
+) -> None:
+    """The issue's log whose time goes back 1 s at 30 s (in an adaptation stretch): counted once,
+    every message stale until its next frame, the stretch ended; before, Ĉ moved by 0.05 within
+    1 s on such a log."""
+    t_start = paper_run.frames[0][0]
+    jumped = [(t - 1.0 if t - t_start >= 30.0 else t, i, d) for t, i, d in paper_run.frames]
+    loop = _replay(shipped_config, jumped)
+    clean = _replay(shipped_config, paper_run.frames)
+    assert loop.time_jumps == 1 and clean.time_jumps == 0
+    assert loop.trust_fault == TrustFault.TIME_BACKWARDS
+    k = next(
+        k
+        for k, t in enumerate(loop.columns["t_s"])
+        if t - t_start >= 30.0 - 1.0 and k > 100 and loop.columns["t_s"][k] < loop.columns["t_s"][k - 1]
+    )
+    # right after the jump: stale inputs (FAULT), then the enable logic's lock time again
+    after = [EstReason(int(r)) for r in loop.columns["reason"][k : k + 60]]
+    assert after[0] is EstReason.CLUTCH_SETTLING  # the enable logic's lock time starts again
+    held = loop.columns["c_hat"][k - 1 : k + 60]
+    assert max(held) - min(held) < 1e-12  # nothing learned across the jump
+
+
+def test_the_outlier_test_finds_a_frozen_motor_torque(shipped_config: Config, paper_run: SimRun) -> None:
+    """MOT_1.MotTrq frozen from 25 s with a running counter: no plausibility check can tell a
+    held torque from a real one, the law's residuals can: samples refused, the stretch dropped,
+    DEGRADED with OUTLIER within 2 s; without the test, no refusal at all. (Before the first
+    convergence that is detection, not a bound: a later stretch the fault fits as well as a
+    different C still moves Ĉ, docs/trust.md.)"""
+    mot_1 = Contract.load()["MOT_1"]
+    t_start = paper_run.frames[0][0]
+    frozen: list[tuple[float, int, bytes]] = []
+    held = None
+    for t_s, can_id, data in paper_run.frames:
+        if can_id == mot_1.frame_id and t_s - t_start >= 25.0:
+            if held is None:
+                held = mot_1.value(data, "MotTrq")
+            data = mot_1.with_checksum(mot_1.with_value(data, "MotTrq", held))
+        frozen.append((t_s, can_id, data))
+    guarded = _replay(shipped_config, frozen)
+    bare = _replay(_with_guards(shipped_config, 0.001, 0.0), frozen)
+    first = next(
+        t - t_start
+        for t, r in zip(guarded.columns["t_s"], guarded.columns["reason"], strict=True)
+        if r == EstReason.OUTLIER
+    )
+    assert 25.0 <= first < 27.0 and guarded.estimator.law.outlier_events >= 1
+    assert bare.estimator.law.outlier_refusals == 0 and EstReason.OUTLIER not in set(bare.columns["reason"])
