@@ -7,6 +7,7 @@ timeout), so that the checks hold on a busy machine: no wall-clock time, lag or 
 from __future__ import annotations
 
 import io
+import itertools
 import os
 import signal
 import subprocess
@@ -19,9 +20,10 @@ from pathlib import Path
 import can
 import pytest
 
-from vcan_sim.candump import parse_line
+from vcan_sim.candump import DEFAULT_EPOCH_S, parse_line
 from vcan_sim.cli import main
-from vcan_sim.frames import build_packers, load_database
+from vcan_sim.faults import parse_faults
+from vcan_sim.frames import ECU_SIGNALS, build_packers, load_database
 from vcan_sim.ideal import TRUTH_COLUMNS
 from vcan_sim.live import LiveRunner
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
@@ -41,6 +43,12 @@ DB = load_database()
         ["--fault", "drop:ENG_1", "--log", "x.log"],
         ["--fault", "drop:XYZ:0.1", "--log", "x.log"],
         ["--fault", "checksum:ABS_1:12-10", "--log", "x.log"],
+        ["--fault", "step:ENG_1.EngSpeed:100", "--log", "x.log"],
+        ["--fault", "stuck:ENG_1.Nope@1-2", "--log", "x.log"],
+        ["--fault", "noise:MOT_1.MotSpeed:0@1-2", "--log", "x.log"],
+        ["--fault", "spoof:ENG_1:1000@1-2", "--log", "x.log"],
+        ["--fault", "spoof:ENG_1:1:EngTrqNetNom@1-2", "--log", "x.log"],
+        ["--fault", "reorder:XYZ@1-2", "--log", "x.log"],
         ["--c-true", "abc", "--log", "x.log"],
         ["--c-true", "1:2:3", "--log", "x.log"],
         ["--c-true", "-1", "--log", "x.log"],
@@ -143,6 +151,7 @@ class ClockBus:
         self.now_s = 1000.0
         self.reply_after_s = reply_after_s
         self.sent: list[tuple[float, int]] = []
+        self.payloads: list[bytes] = []
         self.replies: list[tuple[float, can.Message]] = []
         self.on_send: list[Callable[[float], None]] = []
         self.tqc1 = can.Message(arbitration_id=0x300, data=bytes(8), is_extended_id=False)
@@ -160,6 +169,7 @@ class ClockBus:
 
     def send(self, msg: can.Message) -> None:
         self.sent.append((self.now_s, msg.arbitration_id))
+        self.payloads.append(bytes(msg.data))
         if msg.arbitration_id == 0x100:
             self.replies.append((self.now_s + self.reply_after_s, self.tqc1))
         for hook in self.on_send:
@@ -192,6 +202,37 @@ def test_live_runner_sends_each_frame_at_its_due_time_on_its_clock() -> None:
     lines = [parse_line(line) for line in log.getvalue().splitlines()]
     assert len(lines) == 700 and [t for t, *_ in lines] == sorted(t for t, *_ in lines)
     assert [i for _, _, i, _ in lines].count(0x300) == 100
+
+
+def test_live_runner_plays_the_campaigns_faults_as_an_offline_run(tmp_path: Path) -> None:
+    """The faults apply where the frames are made: live, the same frames as offline, at their times."""
+    faults = [
+        "step:ENG_1.EngTrqNetNom:20@0.2-0.6",
+        "spike:MOT_1.MotSpeed:300:0.1@0.2-0.8",
+        "duplicate:HCU_1@0.3-0.5",
+        "reorder:ABS_1@0.4-0.7",
+        "spoof:ENG_1:10:tracked:EngTrqNetNom=2@0.5-0.9",
+        "drop:ENG_2:0.3",
+    ]
+    config = EcuBehaviour(seed=3, faults=parse_faults(faults, tuple(ECU_SIGNALS)))
+    log = tmp_path / "offline.log"
+    args = ["--duration", "1", "--seed", "3", "--log", str(log)]
+    assert main([*args, *itertools.chain(*(("--fault", f) for f in faults))]) == 0
+    offline = [
+        (t - DEFAULT_EPOCH_S * 1_000_000, i, d)
+        for t, _, i, d in map(parse_line, log.read_text().splitlines())
+    ]
+    bus = ClockBus()
+    sim = build_simulation(ScenarioConfig("paper", duration_s=1.0))
+    runner = LiveRunner(bus, sim, build_packers(DB), config, 1.0, threading.Event(), clock=bus.clock)
+    stats = runner.run()
+    live = [(round((t - 1000.0) * 1e6), i, d) for (t, i), d in zip(bus.sent, bus.payloads, strict=True)]
+    assert live == offline
+    kept = sum(1 for _, i, _ in offline if i == 0x101)  # ENG_2, 30 % dropped
+    assert 50 < kept < 95
+    # 600 ECU frames, 20 HCU_1 copies, the spoofer's 400 (one per ms for 0.4 s), the ENG_2 dropped
+    assert stats.sent == len(offline) == 600 + 20 + 400 - (100 - kept)
+    assert sum(1 for _, i, _ in offline if i == 0x100) == 100 + 400
 
 
 def test_live_runner_stops_on_the_event() -> None:

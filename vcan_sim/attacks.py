@@ -40,8 +40,10 @@ from typing import Any, Protocol
 
 from firmware_py import secoc
 from firmware_py.integrity import IntegrityProfile, get_profile
-from vcan_sim.stream import SimFrame
 
+#: A frame on the bus: (time from the start of the run in µs, arbitration id, payload); the frames
+#: `vcan_sim.stream.FrameStream` yields (it applies the campaign's faults with these transforms).
+SimFrame = tuple[int, int, bytes]
 #: A frame with its origin: (t µs, arbitration id, payload, ECU or ATTACKER).
 Marked = tuple[int, int, bytes, int]
 ECU = 0

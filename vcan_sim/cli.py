@@ -21,8 +21,9 @@ from types import FrameType
 from typing import Any, NoReturn, TextIO
 
 from firmware_py.secoc import FRESHNESS_MAX, KeyFileError, load_key
+from vcan_sim.attacks import VALUE_KINDS, Contract
 from vcan_sim.candump import DEFAULT_EPOCH_S
-from vcan_sim.faults import FaultSpecError, parse_faults
+from vcan_sim.faults import STREAM_KINDS, Fault, FaultSpecError, parse_faults
 from vcan_sim.frames import (
     ECU_SIGNALS,
     FRESHNESS_SIGNAL,
@@ -57,7 +58,18 @@ Fault specs (repeatable; times in s from the start, windows [T0, T1)):
   length:MSG:T0-T1[:DLC]    frames sent with DLC bytes (default 7)
   silent:MSG:T0-T1          MSG not sent
   flood:LOAD[@T0-T1]        unrelated IDs up to a total bus load LOAD (fraction of 1 Mbit/s)
-MSG: ENG_1 ENG_2 MOT_1 TCU_1 ABS_1 HCU_1.
+The fault campaign's (vcan_sim.attacks; the window on the frames' bus time):
+  stuck:MSG.SIGNAL@T0-T1                SIGNAL frozen (valid checksum, running counter)
+  step:MSG.SIGNAL:X@T0-T1               SIGNAL + X, in its DBC unit
+  spike:MSG.SIGNAL:X[:PERIOD_S]@T0-T1   SIGNAL + X in one frame every PERIOD_S (default 1 s)
+  drift:MSG.SIGNAL:X_PER_S@T0-T1        SIGNAL + X_PER_S per s since T0
+  noise:MSG.SIGNAL:SIGMA@T0-T1          SIGNAL + Gaussian noise of SIGMA
+  duplicate:MSG@T0-T1                   each frame twice, the copy 0.15 ms later
+  reorder:MSG@T0-T1                     adjacent frames swapped in pairs
+  spoof:MSG:RATE[:tracked][:SIGNAL=FACTOR]@T0-T1
+                                        a second sender at RATE x MSG's rate, SIGNAL x FACTOR,
+                                        its own counter or (tracked) the bus's + 1
+MSG: ENG_1 ENG_2 MOT_1 TCU_1 ABS_1 HCU_1. A signing ECU (--key) signs a faulty value.
 
 Contract: --dbc FILE plays another DBC with the same ECU messages, e.g. the CAN FD contract
 torquecomp_p2_fd.dbc (24-byte FD frames, logged as ID##1DATA). --key FILE (32 hex digits or 16
@@ -188,8 +200,11 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
     return scenario, bus, duration
 
 
-def _packers(args: argparse.Namespace) -> dict[str, FramePacker]:
-    """The packers of --dbc (default: the installed contract); a bad DBC is a one-line error."""
+def _packers(
+    args: argparse.Namespace, faults: tuple[Fault, ...]
+) -> tuple[dict[str, FramePacker], Contract | None]:
+    """The packers of --dbc (default: the installed contract) and, when a fault of the campaign
+    needs them, its coders; a bad DBC is a one-line error."""
     db: Any = None
     if args.dbc is None:
         db = load_database()
@@ -210,7 +225,13 @@ def _packers(args: argparse.Namespace) -> dict[str, FramePacker]:
         _fail(f"--dbc {args.dbc or 'default'}: {exc}")
     if args.key is not None and not any(p.auth is not None for p in packers.values()):
         _fail(f"--key: no message of the DBC has both {FRESHNESS_SIGNAL} and {MAC_SIGNAL}")
-    return packers
+    contract = None
+    if any(f.kind in VALUE_KINDS or f.kind in STREAM_KINDS for f in faults):
+        try:
+            contract = Contract(db)
+        except (ValueError, KeyError) as exc:
+            _fail(f"--dbc {args.dbc or 'default'}: the faults cannot rewrite its messages ({exc})")
+    return packers, contract
 
 
 def _open(stack: ExitStack, path: str | None) -> TextIO | None:
@@ -231,15 +252,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return attack.main(argv[1:])
     args = build_parser().parse_args(argv)
     scenario, bus_config, duration = _config(args)
-    packers = _packers(args)
+    packers, contract = _packers(args, bus_config.faults)
     sim = build_simulation(scenario)
     with ExitStack() as stack:
         log = _open(stack, args.log)
         truth = _open(stack, args.truth)
         try:
             if args.interface is None:
-                return _offline(args, sim, packers, bus_config, duration, log, truth)
-            return _live(args, sim, packers, bus_config, duration, log, truth)
+                return _offline(args, sim, packers, contract, bus_config, duration, log, truth)
+            return _live(args, sim, packers, contract, bus_config, duration, log, truth)
         except OSError as exc:
             _fail(f"write failed: {exc.strerror or exc}", 1)
 
@@ -248,12 +269,13 @@ def _offline(
     args: argparse.Namespace,
     sim: Simulation,
     packers: dict[str, FramePacker],
+    contract: Contract | None,
     bus_config: EcuBehaviour,
     duration: float,
     log: TextIO | None,
     truth: TextIO | None,
 ) -> int:
-    stats = run_offline(sim, packers, bus_config, duration, log, truth, args.channel, args.epoch)
+    stats = run_offline(sim, packers, bus_config, duration, log, truth, args.channel, args.epoch, contract)
     sys.stderr.write(
         f"{PROG}: {args.scenario}: {stats.simulated_s:.1f} s simulated in {stats.wall_s:.3f} s wall "
         f"({stats.speed_factor:.0f}x real time), {stats.frames} frames\n"
@@ -265,6 +287,7 @@ def _live(
     args: argparse.Namespace,
     sim: Simulation,
     packers: dict[str, FramePacker],
+    contract: Contract | None,
     bus_config: EcuBehaviour,
     duration: float,
     log: TextIO | None,
@@ -288,7 +311,17 @@ def _live(
             _fail(f"cannot open {args.interface} bus {args.channel!r}: {exc}", 1)
         try:
             runner = LiveRunner(
-                bus, sim, packers, bus_config, duration, stop, log, truth, args.channel, args.epoch
+                bus,
+                sim,
+                packers,
+                bus_config,
+                duration,
+                stop,
+                log,
+                truth,
+                args.channel,
+                args.epoch,
+                contract=contract,
             )
             stats = runner.run()
         finally:

@@ -18,6 +18,7 @@ from typing import Any, TextIO
 
 import can
 
+from vcan_sim.attacks import Contract
 from vcan_sim.candump import DEFAULT_EPOCH_S, format_line
 from vcan_sim.frames import FD_BITRATE_SWITCH, FD_FLAGS, FramePacker
 from vcan_sim.ideal import TRUTH_COLUMNS, truth_row
@@ -56,7 +57,9 @@ class LiveRunner:
     `log` receives every frame, sent and received, as candump -L lines (time of sending or
     receiving, from `epoch_s`); `truth` receives the truth CSV; `on_receive` is called with every
     received `can.Message`. The runner never sleeps: it waits in the bus's receive timeout until the
-    next frame is due on `clock` (monotonic seconds).
+    next frame is due on `clock` (monotonic seconds). `contract`: the coders of the DBC the packers
+    were built from, for the campaign's faults (`FrameStream`; default the installed contract); the
+    frames are those of an offline run with the same arguments, spoofed and duplicated ones included.
     """
 
     def __init__(
@@ -73,10 +76,11 @@ class LiveRunner:
         epoch_s: int = DEFAULT_EPOCH_S,
         on_receive: Callable[[Any], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        contract: Contract | None = None,
     ) -> None:
         self.bus = bus
         self.sim = sim
-        self.stream = FrameStream(sim, packers, config)
+        self.stream = FrameStream(sim, packers, config, contract)
         self.duration_s = duration_s
         self.stop = stop
         self.log = log

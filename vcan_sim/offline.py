@@ -10,6 +10,8 @@ import time
 from dataclasses import dataclass
 from typing import TextIO
 
+from vcan_sim.attacks import Contract
+
 # format_fd_line is re-exported: vcan_sim.live takes it from here
 from vcan_sim.candump import DEFAULT_EPOCH_S, log_formatter
 from vcan_sim.candump import format_fd_line as format_fd_line
@@ -42,10 +44,15 @@ def run_offline(
     truth: TextIO | None,
     channel: str = "vcan0",
     epoch_s: int = DEFAULT_EPOCH_S,
+    contract: Contract | None = None,
 ) -> RunStats:
-    """Simulate `duration_s` (s), writing log lines to `log` and truth rows to `truth` (each optional)."""
+    """Simulate `duration_s` (s), writing log lines to `log` and truth rows to `truth` (each optional).
+
+    `contract`: the coders of the DBC the packers were built from, for the campaign's faults
+    (`FrameStream`; default the installed contract).
+    """
     t0 = time.perf_counter()
-    stream = FrameStream(sim, packers, bus)
+    stream = FrameStream(sim, packers, bus, contract)
     epoch_us = epoch_s * 1_000_000
     on_tick = None
     if truth is not None:

@@ -18,6 +18,15 @@ contract) is signed by a `firmware_py.secoc.Signer` of its own, data ID = its ar
 (a checksum fault included), before a length fault truncates it; a dropped frame has used its
 freshness, a silent ECU none. Without a key secured frames carry zero freshness and MAC.
 
+The fault campaign's faults are `vcan_sim.attacks`' transforms, applied where the frames are made,
+so that an offline log and a live run carry the same frames: a value fault (`ValueFault`) rewrites
+its message's payload as the ECU packs it, before a checksum or length fault and before signing (a
+signing ECU signs the faulty value), its window on the frame's bus time before any delay; the
+stream faults (`Duplicate`, `Reorder`, `Spoof`) transform the stream of frames on the bus, in the
+order given. Either gives what the transform gives applied to the clean frames. Their coders come
+from the contract the packers were built from (`FrameStream(..., contract=)`; default the
+installed one), their seed is the stream's.
+
 Everything random comes from `random.Random` streams seeded from the seed and a purpose name, so a
 seed and the same arguments give the same frames, byte for byte.
 """
@@ -31,13 +40,27 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from firmware_py.secoc import Signer, default_data_id
-from vcan_sim.faults import BITS_PER_FRAME, BUS_BITRATE_BIT_S, Fault
+from vcan_sim.attacks import (
+    ECU,
+    VALUE_KINDS,
+    Contract,
+    Duplicate,
+    Marked,
+    MessageCoder,
+    Reorder,
+    Spoof,
+    Transform,
+    ValueFault,
+    Window,
+    apply_marked,
+    mark,
+    unmark,
+)
+from vcan_sim.attacks import SimFrame as SimFrame
+from vcan_sim.faults import BITS_PER_FRAME, BUS_BITRATE_BIT_S, STREAM_KINDS, Fault
 from vcan_sim.frames import FramePacker
 from vcan_sim.params import RPM_PER_RAD_S
 from vcan_sim.simulation import Simulation
-
-#: A frame on the bus: (time from the start of the run in µs, arbitration id, payload).
-SimFrame = tuple[int, int, bytes]
 
 #: The compensator's own frames and its command frame (TQC_1/2/3, TQC_CMD): a flood never uses them.
 COMPENSATOR_IDS = (0x300, 0x301, 0x302, 0x310)
@@ -94,6 +117,7 @@ class _Slot:
         "silent",
         "skip",
         "stuck",
+        "values",
     )
 
     def __init__(self, packer: FramePacker, builder: Callable[[], tuple[float, ...]]) -> None:
@@ -110,14 +134,41 @@ class _Slot:
         self.skip: list[Fault] = []
         self.length: list[Fault] = []
         self.silent: list[Fault] = []
+        self.values: list[_OneByOne] = []
         self.faulty = False
         self.sign: Callable[[bytearray], None] | None = None
+
+
+class _OneByOne:
+    """A transform that maps each frame to one (`ValueFault`), driven a frame at a time: calling
+    it with a frame gives what the transform makes of it, its state kept from frame to frame."""
+
+    __slots__ = ("_box", "_out")
+
+    def __init__(self, transform: Transform) -> None:
+        self._box: list[Marked] = []
+        self._out = transform(self._source())
+
+    def _source(self) -> Iterator[Marked]:
+        box = self._box
+        while True:
+            yield box.pop()
+
+    def __call__(self, frame: Marked) -> Marked:
+        self._box.append(frame)
+        return next(self._out)
 
 
 class FrameStream:
     """Generates the ECU frames of a Simulation, in timestamp order, with faults applied."""
 
-    def __init__(self, sim: Simulation, packers: dict[str, FramePacker], config: EcuBehaviour) -> None:
+    def __init__(
+        self,
+        sim: Simulation,
+        packers: dict[str, FramePacker],
+        config: EcuBehaviour,
+        contract: Contract | None = None,
+    ) -> None:
         self.sim = sim
         self.config = config
         self.packers = packers
@@ -164,11 +215,22 @@ class FrameStream:
         self._drop_rng = _rng(config.seed, "drop")
         self._flood_rng = _rng(config.seed, "flood")
         self.floods: list[Fault] = []
+        #: The stream faults' transforms, in the order of the faults.
+        self.transforms: list[Transform] = []
+        coders = self._coders(config.faults, contract)
         for f in config.faults:
             if f.kind == "flood":
                 self.floods.append(f)
                 continue
             slot = self.slots[f.message]
+            if f.kind in VALUE_KINDS or f.kind in STREAM_KINDS:
+                transform = self._transform(f, coders[f.message])
+                if f.kind in VALUE_KINDS:
+                    slot.values.append(_OneByOne(transform))
+                    slot.faulty = True
+                else:
+                    self.transforms.append(transform)
+                continue
             {
                 "drop": slot.drop,
                 "delay": slot.delay,
@@ -186,6 +248,40 @@ class FrameStream:
         self._heap: list[tuple[int, int, int, bytes]] = []
         self._seq = 0
         self.frames_sent = 0
+
+    def _coders(self, faults: tuple[Fault, ...], contract: Contract | None) -> dict[str, MessageCoder]:
+        """The coders of the messages the campaign's faults change, checked against the packers."""
+        names = {f.message for f in faults if f.kind in VALUE_KINDS or f.kind in STREAM_KINDS}
+        if not names:
+            return {}
+        if contract is None:
+            contract = Contract.load()
+        coders = {}
+        for name in sorted(names):
+            coder = contract.by_name.get(name)
+            packer = self.packers[name]
+            if coder is None or (coder.frame_id, coder.length) != (packer.frame_id, packer.length):
+                raise ValueError(f"{name}: the contract is not the one the packers were built from")
+            coders[name] = coder
+        return coders
+
+    def _transform(self, f: Fault, coder: MessageCoder) -> Transform:
+        """The campaign's transform of a value or stream fault."""
+        window = Window(f.start_s, f.end_s)
+        seed = self.config.seed
+        if f.kind in VALUE_KINDS:
+            period = f.period_s if f.kind == "spike" else 1.0
+            return ValueFault(coder, f.signal, f.kind, f.value, window, period, seed)
+        if f.kind == "duplicate":
+            return Duplicate(coder.frame_id, window)
+        if f.kind == "reorder":
+            return Reorder(coder.frame_id, window)
+        key = None
+        if coder.authenticated:
+            from vcan_sim.attack import ATTACKER_KEY  # the key `vcan-sim attack` signs with
+
+            key = ATTACKER_KEY
+        return Spoof(coder, window, f.value, f.scale, f.tracked, seed, key)
 
     # --- frame contents ------------------------------------------------------------------------
 
@@ -277,7 +373,14 @@ class FrameStream:
         else:
             counter = packer.profile.next_counter(slot.counter, mod)
         slot.counter = counter
+        jitter = self.config.jitter_s
+        ts = t_s + slot.latency_s + jitter * (2.0 * self._jitter.random() - 1.0)
         data: bytearray = packer.pack(slot.builder(), counter)
+        if slot.values:
+            frame: Marked = (round(ts * 1e6), packer.frame_id, bytes(data), ECU)
+            for fault in slot.values:
+                frame = fault(frame)
+            data = bytearray(frame[2])
         if slot.checksum and any(f.active(t_s) for f in slot.checksum):
             data[packer.checksum_byte] ^= 0xFF
         if slot.sign is not None:
@@ -287,8 +390,6 @@ class FrameStream:
                 if f.active(t_s):
                     data = data[: int(f.value)]
                     break
-        jitter = self.config.jitter_s
-        ts = t_s + slot.latency_s + jitter * (2.0 * self._jitter.random() - 1.0)
         if slot.drop:
             for f in slot.drop:
                 if f.active(t_s) and self._drop_rng.random() < f.value:
@@ -320,10 +421,20 @@ class FrameStream:
     def frames(
         self, duration_s: float, on_tick: Callable[[Simulation], None] | None = None
     ) -> Iterator[SimFrame]:
-        """Run the simulation to `duration_s` (s), yielding every frame in timestamp order.
+        """Run the simulation to `duration_s` (s), yielding every frame in timestamp order, the
+        stream faults applied.
 
         `on_tick` is called at every control instant (t = k × control period) with the state there.
         """
+        frames = self._ecu_frames(duration_s, on_tick)
+        if not self.transforms:
+            return frames
+        return unmark(apply_marked(mark(frames), *self.transforms))
+
+    def _ecu_frames(
+        self, duration_s: float, on_tick: Callable[[Simulation], None] | None
+    ) -> Iterator[SimFrame]:
+        """The ECUs' frames (their own faults and the flood included) in timestamp order."""
         sim = self.sim
         dt = sim.dt_s
         total = round(duration_s / dt)
