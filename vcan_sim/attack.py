@@ -29,6 +29,7 @@ from types import FrameType
 from typing import Any, NoReturn
 
 from vcan_sim.attacks import Contract, Forger, MessageCoder
+from vcan_sim.cliutil import fail
 
 PROG = "vcan-sim attack"
 #: Longest single wait on the bus, s (bounds the reaction time to the stop event).
@@ -191,13 +192,14 @@ class LiveAttacker:
 
 
 class _Parser(argparse.ArgumentParser):
+    """The command line's parser: errors are one line (`_fail`), exit status 2."""
+
     def error(self, message: str) -> NoReturn:
         _fail(message)
 
 
 def _fail(message: str, status: int = 2) -> NoReturn:
-    sys.stderr.write(f"{PROG}: error: {message}\n")
-    raise SystemExit(status)
+    fail(PROG, message, status)
 
 
 def _options(p: argparse.ArgumentParser) -> None:

@@ -23,6 +23,7 @@ from typing import Any, NoReturn, TextIO
 from firmware_py.secoc import FRESHNESS_MAX, KeyFileError, load_key
 from vcan_sim.attacks import VALUE_KINDS, Contract
 from vcan_sim.candump import DEFAULT_EPOCH_S
+from vcan_sim.cliutil import fail
 from vcan_sim.faults import STREAM_KINDS, Fault, FaultSpecError, parse_faults
 from vcan_sim.frames import (
     ECU_SIGNALS,
@@ -83,15 +84,14 @@ prints the speed to stderr. Live (--interface): plays the frames in real time, l
 
 
 class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line and exit status 2."""
+    """The command line's parser: errors are one line (`_fail`), exit status 2."""
 
     def error(self, message: str) -> NoReturn:
         _fail(message)
 
 
 def _fail(message: str, status: int = 2) -> NoReturn:
-    sys.stderr.write(f"{PROG}: error: {message}\n")
-    raise SystemExit(status)
+    fail(PROG, message, status)
 
 
 def build_parser() -> argparse.ArgumentParser:
