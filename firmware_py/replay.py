@@ -101,7 +101,6 @@ class ReplayResult:
             "elapsed_s": self.elapsed_s,
         }
 
-
     def trust(self) -> dict[str, Any]:
         """The trust boundary's episode counters (TQC_3) and the latest fault's check."""
         comp = self.compensator

@@ -59,13 +59,12 @@ def build_compensator(
             supplied.add("engine_torque_nominal_nm")  # combined from its parts by the codec
         plausibility = PlausibilityMonitor(config.vehicle, config.plausibility, supplied)
     # the rates of change are checked on every sample, by the decoders
-    rate_limits = getattr(plausibility, "rate_limits", None)
     codec = FrameCodec.from_contract(
         config.contract,
         config.vehicle,
         freshness_start,
-        rate_limits() if rate_limits is not None else None,
-        getattr(plausibility, "report", None),
+        plausibility.rate_limits() if plausibility is not None else None,
+        plausibility.report if plausibility is not None else None,
     )
     estimator = Estimator(config.vehicle, config.estimator, config.law_params[config.estimator.law])
     loop = (loop_class or CompensatorLoop)(codec, estimator, config.loop.period_s, sink, plausibility)
