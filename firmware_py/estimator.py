@@ -198,11 +198,9 @@ class Estimator:
                 c = self.c_hat + limit
             elif c < self.c_hat - limit:
                 c = self.c_hat - limit
-            else:
-                c = c + 0.0  # a float of the estimator's own whichever branch: what it holds is steady
         elif law.converged and law.GUARDED and self.params.slew_rate_per_s > 0.0:
             self._slewing = True
-        self.c_hat = c
+        self.c_hat = c + 0.0  # always a float of its own: what the estimator holds is the same on every path
         self.excitation = law.excitation
         self.adapt_periods = law.adapt_periods
 

@@ -28,7 +28,11 @@ def test_a_traceback_inside_a_decoder_shows_the_generated_line(codec: FrameCodec
         decoder("8 chars!", 0.0)  # a str where bytes belong: from_bytes raises
     text = "".join(traceback.format_exception(caught.value))
     line = rx.source.splitlines().index('    le = from_bytes(data, "little")') + 1
-    assert f'File "<torquecomp-generated decode ENG_1>", line {line}, in decode' in text
+    # its file name: "<torquecomp-generated decode ENG_1>", with " #n" when another source for
+    # ENG_1 (another contract's, an unwatched codec's) was compiled first in this process
+    filename = decoder.__code__.co_filename
+    assert filename.startswith("<torquecomp-generated decode ENG_1") and filename.endswith(">")
+    assert f'File "{filename}", line {line}, in decode' in text
     assert 'le = from_bytes(data, "little")' in text
     linecache.checkcache()  # what a debugger or the traceback module calls first: the entry stays
     frame = _generated_frame(traceback.extract_tb(caught.value.__traceback__))
@@ -51,7 +55,8 @@ def test_a_fault_injected_into_a_decoders_constants_is_shown_at_its_line(
         text = traceback.format_exc()
     else:
         pytest.fail("the injected fault did not raise")
-    assert '"<torquecomp-generated decode MOT_1>"' in text
+    filename = decoder.__code__.co_filename
+    assert filename.startswith("<torquecomp-generated decode MOT_1") and f'"{filename}"' in text
     assert "v1 = values1[" in text
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -128,8 +129,9 @@ def fd(tmp_path_factory: pytest.TempPathFactory) -> tuple[Config, bytes, list[tu
     toml.write_text(text)
     log = d / "fd.log"
     subprocess.run(
-        ["vcan-sim", "--scenario", "paper", "--c-true", str(C_TRUE), "--seed", "3", "--duration", "30",
-         "--dbc", str(ROOT / "dbc/torquecomp_p2_fd.dbc"), "--key", str(key_file), "--log", str(log)],
+        [sys.executable, "-m", "vcan_sim", "--scenario", "paper", "--c-true", str(C_TRUE), "--seed", "3",
+         "--duration", "30", "--dbc", str(ROOT / "dbc/torquecomp_p2_fd.dbc"), "--key", str(key_file),
+         "--log", str(log)],
         check=True, capture_output=True,
     )  # fmt: skip
     from firmware_py.logs import LogStats, read_frames

@@ -13,6 +13,7 @@ State is fixed-size scalar attributes (slots): a step allocates nothing that out
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 from typing import Any
 
@@ -87,8 +88,7 @@ class Law:
         "converged_uncertainty",
         "excitation",
         "excitation_threshold",
-        "outlier_events",
-        "outlier_refusals",
+        "outlier_counts",
         "settling",
         "suspect",
         "updated",
@@ -122,9 +122,20 @@ class Law:
         self.updated = False
         self.settling = False
         self.suspect = False
-        self.outlier_refusals = 0
-        self.outlier_events = 0
+        #: [samples refused as outliers, times the law became suspect]: an array, so that counting
+        #: past the small integers keeps no new object alive (a step allocates nothing)
+        self.outlier_counts = array("q", (0, 0))
         self._counted = False
+
+    @property
+    def outlier_refusals(self) -> int:
+        """Samples refused as outliers so far."""
+        return self.outlier_counts[0]
+
+    @property
+    def outlier_events(self) -> int:
+        """Times the law became suspect (held after repeated outliers) so far."""
+        return self.outlier_counts[1]
 
     # --- interface ------------------------------------------------------------------------------
 

@@ -624,7 +624,7 @@ class FilteredRlsLaw(Law):
         u = self.uncertainty
         if not e * e > self._guard_k2 * (res / self._w + phi * phi * u * u):
             return False
-        self.outlier_refusals += 1
+        self.outlier_counts[0] += 1
         self._refused += 1
         self._mark(False)
         if self._refused >= self.params.outlier_limit:
@@ -643,7 +643,7 @@ class FilteredRlsLaw(Law):
             self._update_figures()
             self.suspect = True
             self._suspect_left = self._hold_steps
-            self.outlier_events += 1
+            self.outlier_counts[1] += 1
         return True
 
     def _solve_stretch(self) -> bool:
