@@ -808,42 +808,10 @@ class PlausibilityMonitor:
             sw0, sw1, sw2, sw3 = self._st_wheels
             hit = False
             if self.has_four_wheels:  # the reference: the median of the other three
-                if a0 != sw0.value or a0 == 0.0 or abs(mean0 - a0) > _SAME * abs(a0):
-                    sw0.value = a0
-                    sw0.t0 = ts
-                    sw0.o0 = a1
-                    sw0.o1 = a2
-                    sw0.o2 = a3
-                elif ts - sw0.t0 > stuck_time:
-                    sw0.ref0 = _median3(sw0.o0, sw0.o1, sw0.o2)
-                    hit = self._stuck(_STUCK_WHEEL, sw0, _median3(a1, a2, a3), stuck_wheel)
-                if a1 != sw1.value or a1 == 0.0 or abs(mean1 - a1) > _SAME * abs(a1):
-                    sw1.value = a1
-                    sw1.t0 = ts
-                    sw1.o0 = a0
-                    sw1.o1 = a2
-                    sw1.o2 = a3
-                elif ts - sw1.t0 > stuck_time:
-                    sw1.ref0 = _median3(sw1.o0, sw1.o1, sw1.o2)
-                    hit = self._stuck(_STUCK_WHEEL, sw1, _median3(a0, a2, a3), stuck_wheel) or hit
-                if a2 != sw2.value or a2 == 0.0 or abs(mean2 - a2) > _SAME * abs(a2):
-                    sw2.value = a2
-                    sw2.t0 = ts
-                    sw2.o0 = a0
-                    sw2.o1 = a1
-                    sw2.o2 = a3
-                elif ts - sw2.t0 > stuck_time:
-                    sw2.ref0 = _median3(sw2.o0, sw2.o1, sw2.o2)
-                    hit = self._stuck(_STUCK_WHEEL, sw2, _median3(a0, a1, a3), stuck_wheel) or hit
-                if a3 != sw3.value or a3 == 0.0 or abs(mean3 - a3) > _SAME * abs(a3):
-                    sw3.value = a3
-                    sw3.t0 = ts
-                    sw3.o0 = a0
-                    sw3.o1 = a1
-                    sw3.o2 = a2
-                elif ts - sw3.t0 > stuck_time:
-                    sw3.ref0 = _median3(sw3.o0, sw3.o1, sw3.o2)
-                    hit = self._stuck(_STUCK_WHEEL, sw3, _median3(a0, a1, a2), stuck_wheel) or hit
+                hit = self._stuck_wheel(sw0, a0, mean0, a1, a2, a3, ts, stuck_time, stuck_wheel)
+                hit = self._stuck_wheel(sw1, a1, mean1, a0, a2, a3, ts, stuck_time, stuck_wheel) or hit
+                hit = self._stuck_wheel(sw2, a2, mean2, a0, a1, a3, ts, stuck_time, stuck_wheel) or hit
+                hit = self._stuck_wheel(sw3, a3, mean3, a0, a1, a2, ts, stuck_time, stuck_wheel) or hit
             else:  # the reference: the mean of the other wheels there are
                 h0, h1, h2, h3 = self.has_wheel
                 n_other = (h0 + h1 + h2 + h3) - 1
@@ -959,6 +927,33 @@ class PlausibilityMonitor:
         return t - st.t0 > p.stuck_time_s and self._stuck(
             _STUCK_WHEEL, st, ref, p.stuck_wheel_reference_rad_s
         )
+
+    def _stuck_wheel(
+        self,
+        sw: _Stuck,
+        a: float,
+        mean: float,
+        o0: float,
+        o1: float,
+        o2: float,
+        ts: float,
+        stuck_time: float,
+        threshold: float,
+    ) -> bool:
+        """The stuck check of one wheel of four, whose speed is `a` (its window mean `mean`) and
+        the others' `o0`-`o2`, rad/s, at `ts`, s: the reference is the median of the other three.
+        A new stretch starts when the value changed, is a clean zero or differs from its mean."""
+        if a != sw.value or a == 0.0 or abs(mean - a) > _SAME * abs(a):
+            sw.value = a
+            sw.t0 = ts
+            sw.o0 = o0
+            sw.o1 = o1
+            sw.o2 = o2
+            return False
+        if ts - sw.t0 > stuck_time:
+            sw.ref0 = _median3(sw.o0, sw.o1, sw.o2)
+            return self._stuck(_STUCK_WHEEL, sw, _median3(o0, o1, o2), threshold)
+        return False
 
     def _stuck(self, i: int, st: _Stuck, ref: float, threshold: float) -> bool:
         """Check `i` on a stretch that lasted longer than `stuck_time_s` (`st`): stuck when its
