@@ -40,9 +40,12 @@ def _replay(config: Config, frames, state: list[float] | None = None) -> Recordi
     return loop
 
 
-def _with_guards(config: Config, slew: float, sigma: float) -> Config:
+def _with_guards(config: Config, slew: float, sigma: float, residual: float = 0.0) -> Config:
+    """The slew limit, the outlier test's σ and the stretch residual limit (0: off) replaced."""
     laws = dict(config.law_params)
-    laws["filtered_rls"] = dataclasses.replace(laws["filtered_rls"], outlier_sigma=sigma)
+    laws["filtered_rls"] = dataclasses.replace(
+        laws["filtered_rls"], outlier_sigma=sigma, stretch_residual_limit=residual
+    )
     return dataclasses.replace(
         config, estimator=dataclasses.replace(config.estimator, slew_rate_per_s=slew), law_params=laws
     )
@@ -260,3 +263,80 @@ def test_the_outlier_test_finds_a_frozen_motor_torque(shipped_config: Config, pa
     )
     assert 25.0 <= first < 27.0 and guarded.estimator.law.outlier_events >= 1
     assert bare.estimator.law.outlier_refusals == 0 and EstReason.OUTLIER not in set(bare.columns["reason"])
+
+
+class _ResidualLoop(RecordingLoop):
+    """Also records the law's residual power after every step."""
+
+    def attach_recorder(self) -> None:
+        super().attach_recorder()
+        self.residual: list[float] = []
+
+    def step(self, t_s: float) -> None:
+        super().step(t_s)
+        self.residual.append(self.estimator.law.residual)
+
+
+def _drifting_wheel(run: SimRun, from_s: float, km_h_per_s: float) -> list[tuple[float, int, bytes]]:
+    """ABS_1.WhlSpdFL drifting away from `from_s` on, checksums and counters valid."""
+    abs_1 = Contract.load()["ABS_1"]
+    t_start = run.frames[0][0]
+    out = []
+    for t_s, can_id, data in run.frames:
+        if can_id == abs_1.frame_id and t_s - t_start >= from_s:
+            v = abs_1.value(data, "WhlSpdFL") + km_h_per_s * (t_s - t_start - from_s)
+            data = abs_1.with_checksum(abs_1.with_value(data, "WhlSpdFL", v))
+        out.append((t_s, can_id, data))
+    return out
+
+
+def test_the_stretch_residual_test_drops_a_stretch_the_model_does_not_fit(
+    shipped_config: Config, paper_run: SimRun
+) -> None:
+    """One driven wheel drifting by 0.1 km/h/s from 20 s: within every plausibility tolerance for
+    12 s, an acceleration bias the law would fit with a wrong C, and a residual far above the
+    sensor noise. With the stretch residual test alone (outlier test off), the next stretch is
+    dropped within a second of its first update (DEGRADED, OUTLIER) and Ĉ stays within 0.02 of
+    where the fault found it; without it, no OUTLIER and Ĉ pulled more than 0.03 away."""
+    frames = _drifting_wheel(paper_run, 20.0, 0.1)
+    t_start = paper_run.frames[0][0]
+    result = {}
+    for name, residual in (("tested", 8.0), ("untested", 0.0)):
+        loop = _replay(_with_guards(shipped_config, 0.001, 0.0, residual), frames)
+        ts = [t - t_start for t in loop.columns["t_s"]]
+        c = loop.columns["c_hat"]
+        reasons = loop.columns["reason"]
+        k0 = next(k for k, t in enumerate(ts) if t >= 20.0)
+        state = loop.columns["state"]
+        first_update = next(ts[k] for k in range(k0, len(ts)) if state[k] == EstState.ADAPTING)
+        first_drop = next((ts[k] for k in range(k0, len(ts)) if reasons[k] == EstReason.OUTLIER), None)
+        move = max(abs(c[k] - c[k0]) for k in range(k0, len(ts)) if ts[k] < 35.0)
+        result[name] = (first_update, first_drop, move)
+    first_update, first_drop, move = result["tested"]
+    assert first_drop is not None and first_update < first_drop < first_update + 1.0
+    assert move < 0.02
+    assert result["untested"][1] is None and result["untested"][2] > 0.03
+
+
+def test_a_dropped_stretch_leaves_the_residual_power_as_it_found_it(
+    shipped_config: Config, paper_run: SimRun
+) -> None:
+    """The residual power is what the outlier test's threshold scales with: if a faulty stretch's
+    samples stayed in it after the stretch was dropped, each dropped stretch would loosen the test
+    for the next (a frozen motor torque got through on the fourth try that way)."""
+    comp = build_compensator(
+        _with_guards(shipped_config, 0.001, 5.0, 8.0), NullSink(), loop_class=_ResidualLoop
+    )
+    loop = comp.loop
+    assert isinstance(loop, _ResidualLoop)
+    loop.attach_recorder()
+    replay_frames(loop, _drifting_wheel(paper_run, 20.0, 0.1))
+    state = loop.columns["state"]
+    reason = loop.columns["reason"]
+    drops = [k for k in range(1, len(reason)) if reason[k] == EstReason.OUTLIER != reason[k - 1]]
+    assert len(drops) >= 2
+    for k in drops:
+        adapting = EstState.ADAPTING
+        start = max(j for j in range(k) if state[j] != adapting and state[j + 1] == adapting)
+        assert loop.residual[start] != loop.residual[k - 1]  # the stretch did move it ...
+        assert loop.residual[k] == loop.residual[start]  # ... and the drop put it back

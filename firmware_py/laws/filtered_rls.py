@@ -136,7 +136,10 @@ class FilteredRlsLaw(Law):
         "_r_ref_q",
         "_r_ref_q_meas",
         "_refused",
+        "_res0",
         "_res_alpha",
+        "_res_limit",
+        "_res_min_steps",
         "_rhs_p",
         "_rhs_q",
         "_running",
@@ -146,6 +149,8 @@ class FilteredRlsLaw(Law):
         "_s_11",
         "_s_12",
         "_s_22",
+        "_s_ee",
+        "_s_ne",
         "_s_p1",
         "_s_p2",
         "_s_pp",
@@ -173,6 +178,7 @@ class FilteredRlsLaw(Law):
         "information",
         "params",
         "residual",
+        "stretch_residual",
         "uncertainty",
         "wheels",
     )
@@ -222,6 +228,9 @@ class FilteredRlsLaw(Law):
         self._prior_q = 0.0
         self._prior_d = 0.0
         self._guard_k2 = p.outlier_sigma * p.outlier_sigma
+        self._res_limit = p.stretch_residual_limit
+        self._res0 = 1.0
+        self.stretch_residual = 0.0
         self._converged_once = False
         self._suspect_left = 0
         self._refused = 0
@@ -254,6 +263,7 @@ class FilteredRlsLaw(Law):
         self._min_steps = int(p.min_stretch_s / dt_s + 0.5)
         self._settle_steps = int(p.settle_s / dt_s + 0.5)
         self._hold_steps = max(1, int(p.outlier_hold_s / dt_s + 0.5))
+        self._res_min_steps = max(1, int(p.stretch_residual_min_s / dt_s + 0.5))
         self._wait = self._settle_steps
         ratios = self.vehicle.gear_ratios
         self._w_ref = 1.0 / self._noise_variance(ratios[(len(ratios) - 1) // 2])
@@ -349,6 +359,10 @@ class FilteredRlsLaw(Law):
         self._stretch_valid = False
         self._exc_power = 0.0
         self._refused = 0
+        self._res0 = self.residual
+        self._s_ee = 0.0
+        self._s_ne = 0
+        self.stretch_residual = 0.0
 
     def _ta(self, m: Measurement) -> float:
         if self.params.use_input_shaft_speed:
@@ -376,6 +390,7 @@ class FilteredRlsLaw(Law):
         self._drift_pending_s = 0.0
         self.delay_s = 0.0
         self.residual = 1.0
+        self._res0 = 1.0
         self._converged_once = False
         self._suspect_left = 0
         self.suspect = False
@@ -595,7 +610,20 @@ class FilteredRlsLaw(Law):
         v1 = self._s_1z - self._s_p1 * c_new - self._s_q1 * d_new
         v2 = self._s_2z - self._s_p2 * c_new - self._s_q2 * d_new
         e = z - c_new * phi - d_new * zeta - ((g22 * v1 - g12 * v2) * g1 + (g11 * v2 - g12 * v1) * g2) / det_g
-        self.residual += (w * e * e - self.residual) * self._res_alpha
+        we2 = w * e * e
+        self.residual += (we2 - self.residual) * self._res_alpha
+        # the stretch's own fit: its mean normalised residual against the history's level
+        self._s_ee += we2
+        self._s_ne += 1
+        self.stretch_residual = self._s_ee / self._s_ne
+        if (
+            self._res_limit > 0.0
+            and self._s_ne >= self._res_min_steps
+            and self.stretch_residual > self._res_limit * (self._res0 if self._res0 > 1.0 else 1.0)
+        ):
+            self._drop_stretch()
+            self._mark(False)
+            return
         self.delay_s = d_new
         self.c_hat = self._project(c_new)
         self._update_figures()
@@ -620,7 +648,7 @@ class FilteredRlsLaw(Law):
         v1 = self._s_1z - self._s_p1 * c - self._s_q1 * d
         v2 = self._s_2z - self._s_p2 * c - self._s_q2 * d
         e = z - c * phi - d * zeta - ((g22 * v1 - g12 * v2) * g1 + (g11 * v2 - g12 * v1) * g2) / det_g
-        res = self.residual if self.residual > 1.0 else 1.0
+        res = self._res0 if self._res0 > 1.0 else 1.0  # the history's level, not the stretch's
         u = self.uncertainty
         if not e * e > self._guard_k2 * (res / self._w + phi * phi * u * u):
             return False
@@ -628,23 +656,28 @@ class FilteredRlsLaw(Law):
         self._refused += 1
         self._mark(False)
         if self._refused >= self.params.outlier_limit:
-            # the stretch goes, none of it folded in; Ĉ back where the history puts it
-            self._running = False
-            self._gear = 0
-            self._clear_stretch()
-            self._total_from_history()
-            mpp = self._m_pp
-            mpq = self._m_pq
-            mqq = self._m_qq
-            det = mpp * mqq - mpq * mpq
-            if det > 0.0:
-                self.c_hat = self._project((self._rhs_p * mqq - self._rhs_q * mpq) / det)
-                self.delay_s = (self._rhs_q * mpp - self._rhs_p * mpq) / det
-            self._update_figures()
-            self.suspect = True
-            self._suspect_left = self._hold_steps
-            self.outlier_counts[1] += 1
+            self._drop_stretch()
         return True
+
+    def _drop_stretch(self) -> None:
+        """The stretch goes, none of it folded in (its residual power neither): Ĉ back where the
+        history puts it, the law suspect for `outlier_hold_s`, an outlier event counted."""
+        self.residual = self._res0
+        self._running = False
+        self._gear = 0
+        self._clear_stretch()
+        self._total_from_history()
+        mpp = self._m_pp
+        mpq = self._m_pq
+        mqq = self._m_qq
+        det = mpp * mqq - mpq * mpq
+        if det > 0.0:
+            self.c_hat = self._project((self._rhs_p * mqq - self._rhs_q * mpq) / det)
+            self.delay_s = (self._rhs_q * mpp - self._rhs_p * mpq) / det
+        self._update_figures()
+        self.suspect = True
+        self._suspect_left = self._hold_steps
+        self.outlier_counts[1] += 1
 
     def _solve_stretch(self) -> bool:
         """History plus the stretch with its two transients eliminated (Schur complement of their
@@ -770,6 +803,7 @@ class FilteredRlsLaw(Law):
         self.delay_s = delay
         self.adapt_periods = int(periods)
         self.residual = residual
+        self._res0 = residual
         self.converged = False
         self._suspect_left = 0
         self.suspect = False

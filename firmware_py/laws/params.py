@@ -201,6 +201,11 @@ class FilteredRlsParams:
         outlier_limit: this many refusals in one stretch make the law suspect: the stretch is
             dropped whole (none of its data reaches Ĉ) and the law holds (DEGRADED, OUTLIER) ...
         outlier_hold_s: ... for this long, s.
+        stretch_residual_limit: a stretch whose mean normalised residual (the predicted sensor
+            noise = 1), from `stretch_residual_min_s` of updates on, exceeds this many times the
+            history's residual power (at least 1) does not fit the model: it is dropped as at
+            `outlier_limit` refusals; 0: no test.
+        stretch_residual_min_s: updates in a stretch before that test starts, s.
     """
 
     bandwidth_hz: float = 2.5
@@ -232,6 +237,8 @@ class FilteredRlsParams:
     outlier_sigma: float = 5.0
     outlier_limit: int = 10
     outlier_hold_s: float = 2.0
+    stretch_residual_limit: float = 8.0
+    stretch_residual_min_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.05 <= self.bandwidth_hz <= 10.0:
@@ -270,6 +277,10 @@ class FilteredRlsParams:
             raise ValueError("outlier_limit: must lie in [1, 100000] (samples)")
         if not 0.0 <= self.outlier_hold_s <= 3600.0:
             raise ValueError("outlier_hold_s: must lie in [0, 3600] s")
+        if not (self.stretch_residual_limit == 0.0 or 1.5 <= self.stretch_residual_limit <= 1000.0):
+            raise ValueError("stretch_residual_limit: must be 0 (no test) or lie in [1.5, 1000]")
+        if not 0.01 <= self.stretch_residual_min_s <= 60.0:
+            raise ValueError("stretch_residual_min_s: must lie in [0.01, 60] s")
 
 
 #: A law's own parameters: one of the dataclasses of `LAW_PARAMS`.
