@@ -358,20 +358,45 @@ def _start_cli(config_path: Path) -> subprocess.Popen[str]:
     )
 
 
+#: Bytes read from each daemon's stderr past the last whole line, by pid (see `_wait_for`).
+_pending: dict[int, bytes] = {}
+
+
 def _wait_for(proc: subprocess.Popen[str], text: str, lines: list[str], timeout_s: float = 60.0) -> None:
+    """Read the daemon's stderr line by line until a line holds `text`, within `timeout_s`.
+
+    Reads the pipe's descriptor with os.read and splits the lines itself: select() on a buffered
+    file says nothing about lines already in its buffer, so a readline() that took two lines in one
+    read would leave the awaited one unseen while the daemon falls silent (a SIGHUP reload flaked
+    that way)."""
     assert proc.stderr is not None
+    fd = proc.stderr.fileno()
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    buf = _pending.pop(proc.pid, b"")
+    while True:
+        while b"\n" in buf:
+            raw, buf = buf.split(b"\n", 1)
+            line = raw.decode("utf-8", "replace") + "\n"
+            lines.append(line)
+            if text in line:
+                _pending[proc.pid] = buf
+                return
+        remaining = deadline - time.monotonic()
         # the deadline holds for a daemon that falls silent too, not only between lines
-        if not select.select([proc.stderr], [], [], max(0.0, deadline - time.monotonic()))[0]:
+        if remaining <= 0.0 or not select.select([fd], [], [], remaining)[0]:
             break
-        line = proc.stderr.readline()
-        if not line:
+        chunk = os.read(fd, 65536)
+        if not chunk:
             break
-        lines.append(line)
-        if text in line:
-            return
-    raise AssertionError(f"{text!r} not logged; got {''.join(lines)}")
+        buf += chunk
+    _pending[proc.pid] = buf
+    raise AssertionError(f"{text!r} not logged; got {''.join(lines)}{buf.decode('utf-8', 'replace')}")
+
+
+def _rest(proc: subprocess.Popen[str]) -> str:
+    """Everything the daemon wrote to stderr after what `_wait_for` consumed (it has exited)."""
+    assert proc.stderr is not None
+    return _pending.pop(proc.pid, b"").decode("utf-8", "replace") + proc.stderr.read()
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
@@ -387,7 +412,7 @@ def test_signal_stops_the_command_with_status_0_and_saves(tmp_path, signum) -> N
         proc.kill()
     assert status == 0
     assert (tmp_path / "state.bin").exists()
-    rest = proc.stderr.read() if proc.stderr else ""
+    rest = _rest(proc)
     assert "state saved" in rest and "Traceback" not in rest
 
 
