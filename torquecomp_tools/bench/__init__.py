@@ -28,6 +28,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument("--quick", action="store_true", help="paper cases, one seed (a smoke run)")
     p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
+    p.add_argument(
+        "--validation",
+        action="store_true",
+        help="the validation set (seeds from 200001, never used while designing: 216 paper runs, "
+        "3 seeds per drive cycle and ageing) instead of the tuning set",
+    )
     p.set_defaults(func=_accuracy)
 
     p = actions.add_parser(
@@ -150,7 +156,7 @@ def add_parser(sub: Any) -> None:
 def _accuracy(args: argparse.Namespace) -> int:
     from .accuracy import main
 
-    return main(config_from(args), args.json, args.quick, args.jobs)
+    return main(config_from(args), args.json, args.quick, args.jobs, args.validation)
 
 
 def _perf(args: argparse.Namespace) -> int:

@@ -8,6 +8,7 @@ serves both tiers and both laws; simulations run in parallel, one per core.
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import os
 import statistics
@@ -19,45 +20,65 @@ from firmware_py.config import Config
 from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.progress import Progress
 
-from .cases import Case, metrics, run_ideal, run_production, simulate
+from .cases import Case, metrics, run_crb_sigma, run_ideal, run_production, simulate
 from .machine import machine_info, save_result
 
 LAWS = (PAPER_LAW, DEFAULT_LAW)
 TIERS = ("ideal", "production")
 
-#: Accuracy targets for the default law (README, Results).
+#: Accuracy targets for the default law (README, Results). `production_paper_efficiency` is the
+#: paper runs' spread over their Cramér-Rao bound, `production_paper_bias_sigma` their mean error
+#: in units of that spread (absolute value).
 TARGETS = {
     "ideal_paper_max": 0.002,
     "production_paper_median": 0.005,
     "production_paper_max": 0.01,
+    "production_paper_efficiency": 1.1,
+    "production_paper_bias_sigma": 0.3,
     "drive_cycle_max": 0.01,
     "ageing_after_300s_max": 0.01,
 }
 
+#: The tuning set: every parameter of the laws was chosen looking at these runs (and at seeds
+#: below 1000 in diagnostics); docs/laws.md.
+TUNING_PAPER_SEEDS = tuple(range(1, 13))
+TUNING_CYCLE_SEEDS = (1,)
+#: The validation set: seeds from 200001 on, never looked at while designing (docs/laws.md):
+#: 72 seeds x the three paper cases = 216 runs; three seeds per drive cycle and for ageing.
+VALIDATION_FIRST_SEED = 200_001
+VALIDATION_PAPER_SEEDS = tuple(range(VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + 72))
+VALIDATION_CYCLE_SEEDS = tuple(range(VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + 3))
+#: The paper cases: (true C, Ĉ₀).
+PAPER_CASES = ((1.0, 0.77), (0.77, 1.0), (1.2, 1.0))
 
-def cases_for(quick: bool) -> list[Case]:
-    """The case list; `quick` keeps one seed of the paper cases and a short cycle (for tests).
 
-    Twelve seeds per paper case: the production tier's spread (σ ≈ 0.007) makes the median of
-    nine runs move by ±0.003 between builds whose 36-run statistics agree."""
-    seeds = (1,) if quick else tuple(range(1, 13))
-    cases = [Case("paper", c, c0, seed) for c, c0 in ((1.0, 0.77), (0.77, 1.0), (1.2, 1.0)) for seed in seeds]
+def _cycle_cases(seed: int) -> list[Case]:
+    """The four drive cycles with their grade and payload, and ageing, on one seed."""
+    us06_grade = ((0.0, 0.0), (150.0, 3.0), (350.0, -2.0), (500.0, 0.0))
+    return [
+        Case("wltc", 0.9, 1.0, seed, label="wltc"),
+        Case("udds", 0.9, 1.0, seed, payload_kg=300.0, label="udds+300kg"),
+        Case("us06", 1.1, 1.0, seed, grade=us06_grade, label="us06+grade"),
+        Case("hwfet", 0.8, 1.0, seed, grade=((0.0, 2.0),), label="hwfet+2%"),
+        Case("wltc", 1.0, 1.0, seed, c_end=0.85, label="wltc-ageing"),
+    ]
+
+
+def cases_for(quick: bool, validation: bool = False) -> list[Case]:
+    """The case list: the tuning set, or with `validation` the validation set; `quick` keeps one
+    seed of the paper cases (for tests).
+
+    Twelve tuning seeds per paper case: the production tier's spread (σ ≈ 0.007) makes the median
+    of nine runs move by ±0.003 between builds whose 36-run statistics agree."""
+    paper_seeds = VALIDATION_PAPER_SEEDS if validation else TUNING_PAPER_SEEDS
+    cycle_seeds = VALIDATION_CYCLE_SEEDS if validation else TUNING_CYCLE_SEEDS
+    if quick:
+        paper_seeds = paper_seeds[:1]
+    cases = [Case("paper", c, c0, seed) for c, c0 in PAPER_CASES for seed in paper_seeds]
     if quick:
         return cases
-    cases += [
-        Case("wltc", 0.9, 1.0, 1, label="wltc"),
-        Case("udds", 0.9, 1.0, 1, payload_kg=300.0, label="udds+300kg"),
-        Case(
-            "us06",
-            1.1,
-            1.0,
-            1,
-            grade=((0.0, 0.0), (150.0, 3.0), (350.0, -2.0), (500.0, 0.0)),
-            label="us06+grade",
-        ),
-        Case("hwfet", 0.8, 1.0, 1, grade=((0.0, 2.0),), label="hwfet+2%"),
-        Case("wltc", 1.0, 1.0, 1, c_end=0.85, label="wltc-ageing"),
-    ]
+    for seed in cycle_seeds:
+        cases += _cycle_cases(seed)
     return cases
 
 
@@ -86,6 +107,8 @@ def evaluate(config: Config, case: Case) -> list[dict[str, Any]]:
                 "estimator_wall_s": time.perf_counter() - start,
             }
             row.update(metrics(traj))
+            row["error"] = row["c_final"] - row["c_true"]
+            row["crb_sigma"] = run_crb_sigma(config, run, traj) if tier == "production" else None
             rows.append(row)
     return rows
 
@@ -94,9 +117,11 @@ def _worker(args: tuple[Config, Case]) -> list[dict[str, Any]]:
     return evaluate(*args)
 
 
-def run_accuracy(config: Config, quick: bool = False, jobs: int | None = None) -> dict[str, Any]:
-    """Every case, in parallel; the JSON object of the bench."""
-    cases = cases_for(quick)
+def run_accuracy(
+    config: Config, quick: bool = False, jobs: int | None = None, validation: bool = False
+) -> dict[str, Any]:
+    """Every case of the tuning (or validation) set, in parallel; the JSON object of the bench."""
+    cases = cases_for(quick, validation)
     jobs = jobs or min(len(cases), os.cpu_count() or 1)
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
@@ -121,8 +146,11 @@ def run_accuracy(config: Config, quick: bool = False, jobs: int | None = None) -
     )
     return {
         "bench": "accuracy",
+        "set": "validation" if validation else "tuning",
+        "seeds": sorted({c.seed for c in cases}),
         "cases": rows,
         "targets": TARGETS,
+        "families": families(rows),
         "verdict": verdict(rows),
         "wall_s": time.perf_counter() - start,
         "machine": machine_info(),
@@ -166,10 +194,18 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
         cyc_ideal = errs("ideal", cycles=True)
         held = ageing_figure("ideal", "max_drift_while_held_after_settle")
         ageing_ideal = ageing_figure("ideal", "max_error_after_settle")
+        paper = family_figures(
+            [r for r in rows if r["law"] == law and r["tier"] == "production" and r["scenario"] == "paper"]
+        )
         figures: dict[str, Any] = {
             "ideal_paper_max": max(ideal) if ideal else None,
             "production_paper_median": statistics.median(prod) if prod else None,
             "production_paper_max": max(prod) if prod else None,
+            "production_paper_efficiency": paper["efficiency"],
+            "production_paper_bias_sigma": None if paper["bias_sigma"] is None else abs(paper["bias_sigma"]),
+            "production_paper_bias": paper["bias"],
+            "production_paper_sigma": paper["sigma"],
+            "production_paper_crb_sigma": paper["crb_sigma"],
             "drive_cycle_max": max(cyc) if cyc else None,
             "ageing_after_300s_max": max(ageing) if ageing else None,
             # beside the targets (which the bench reads on the production tier): the ideal tier,
@@ -184,6 +220,98 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
             }
         out[law] = figures
     return out
+
+
+def family_figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Signed-error statistics of a set of runs: `bias` (mean Ĉ − C), its standard error, `sigma`
+    (the spread, sample standard deviation), `crb_sigma` (the rms of the runs' Cramér-Rao bounds:
+    the spread an efficient unbiased estimator would show), `efficiency` (sigma over crb_sigma),
+    `bias_sigma` (bias over sigma), the median and worst |Ĉ − C| and how many exceed 0.01."""
+    errors = [r["error"] for r in rows if r.get("error") is not None and math.isfinite(r["error"])]
+    bounds = [r["crb_sigma"] for r in rows if r.get("crb_sigma") is not None]
+    n = len(errors)
+    bias = statistics.fmean(errors) if errors else None
+    sigma = statistics.stdev(errors) if n >= 2 else None
+    crb = math.sqrt(statistics.fmean(b * b for b in bounds)) if bounds else None
+    return {
+        "runs": n,
+        "bias": bias,
+        "bias_stderr": sigma / math.sqrt(n) if sigma is not None else None,
+        "sigma": sigma,
+        "crb_sigma": crb,
+        "efficiency": sigma / crb if sigma is not None and crb else None,
+        "bias_sigma": bias / sigma if bias is not None and sigma else None,
+        "median_abs_error": statistics.median(abs(e) for e in errors) if errors else None,
+        "max_abs_error": max(abs(e) for e in errors) if errors else None,
+        "above_0_01": sum(1 for e in errors if abs(e) > 0.01),
+    }
+
+
+def _family(row: dict[str, Any]) -> str:
+    if row["scenario"] == "paper":
+        return f"paper C {row['c_true']:.2f} from {row['c0']:.2f}"
+    return str(row["case"])
+
+
+def families(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """`family_figures` per law, tier and case family (each paper case, the three together, each
+    drive cycle, ageing)."""
+    out = []
+    for law in LAWS:
+        for tier in TIERS:
+            mine = [r for r in rows if r["law"] == law and r["tier"] == tier]
+            groups: dict[str, list[dict[str, Any]]] = {}
+            for r in mine:
+                groups.setdefault(_family(r), []).append(r)
+                if r["scenario"] == "paper":
+                    groups.setdefault("paper (all)", []).append(r)
+            for name, group in groups.items():
+                out.append({"family": name, "law": law, "tier": tier, **family_figures(group)})
+    return out
+
+
+def families_table(result: dict[str, Any], tier: str = "production") -> str:
+    """The families of one tier as a Markdown table, both laws."""
+    lines = [
+        "| family | law | runs | bias (mean Ĉ−C) | σ | CRB σ | σ/CRB | bias/σ | median \\|Ĉ−C\\| "
+        "| worst | > 0.01 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for f in result.get("families", []):
+        if f["tier"] != tier:
+            continue
+        lines.append(
+            f"| {f['family']} | {f['law']} | {f['runs']} | {_signed(f['bias'])} | {_fmt(f['sigma'])} "
+            f"| {_fmt(f['crb_sigma'])} | {_ratio(f['efficiency'])} | {_ratio(f['bias_sigma'], True)} "
+            f"| {_fmt(f['median_abs_error'])} | {_fmt(f['max_abs_error'])} | {f['above_0_01']} |"
+        )
+    return "\n".join(lines)
+
+
+def _signed(value: float | None) -> str:
+    return "-" if value is None else f"{value:+.4f}"
+
+
+def _ratio(value: float | None, signed: bool = False) -> str:
+    return "-" if value is None else (f"{value:+.2f}" if signed else f"{value:.2f}")
+
+
+def verdict_table(result: dict[str, Any]) -> str:
+    """The default law's figures against the targets, the paper's law beside them."""
+    v = result["verdict"]
+    lines = ["| figure | target | default law | paper's law | met |", "|---|---|---|---|---|"]
+    for key, target in TARGETS.items():
+        d, p = v[DEFAULT_LAW].get(key), v[PAPER_LAW].get(key)
+        met = v[DEFAULT_LAW]["met"].get(key)
+        lines.append(
+            f"| {key.replace('_', ' ')} | ≤ {target} | {_fmt(d)} | {_fmt(p)} | "
+            f"{'yes' if met else ('no' if d is not None else '-')} |"
+        )
+    for key in ("drive_cycle_max_ideal", "ageing_after_300s_max_ideal", "ageing_drift_while_held_max"):
+        if key in v[DEFAULT_LAW]:
+            d, p = v[DEFAULT_LAW][key], v[PAPER_LAW][key]
+            lines.append(f"| {key.replace('_', ' ')} | - | {_fmt(d)} | {_fmt(p)} | - |")
+    return "\n".join(lines)
 
 
 def table(result: dict[str, Any]) -> str:
@@ -213,31 +341,20 @@ def table(result: dict[str, Any]) -> str:
             f"| {r['case']} | {r['tier']} | {c} | {r['c0']:.2f} | {r['seed']} | {paper['abs_error']:.4f} "
             f"| {r['abs_error']:.4f} | {t1} | {worst} | {r['adapt_periods']} |"
         )
-    v = result["verdict"]
-    lines.append("")
-    lines.append("| figure | target | default law | paper's law | met |")
-    lines.append("|---|---|---|---|---|")
-    for key, target in TARGETS.items():
-        d, p = v[DEFAULT_LAW][key], v[PAPER_LAW][key]
-        met = v[DEFAULT_LAW]["met"].get(key)
-        lines.append(
-            f"| {key.replace('_', ' ')} | ≤ {target} | {_fmt(d)} | {_fmt(p)} | "
-            f"{'yes' if met else ('no' if d is not None else '-')} |"
-        )
-    for key in ("drive_cycle_max_ideal", "ageing_after_300s_max_ideal", "ageing_drift_while_held_max"):
-        if key in v[DEFAULT_LAW]:
-            d, p = v[DEFAULT_LAW][key], v[PAPER_LAW][key]
-            lines.append(f"| {key.replace('_', ' ')} | - | {_fmt(d)} | {_fmt(p)} | - |")
-    return "\n".join(lines)
+    return "\n".join([*lines, "", verdict_table(result)]) + "\n"
 
 
 def _fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.4f}"
 
 
-def main(config: Config, json_path: Path | None, quick: bool, jobs: int | None) -> int:
-    result = run_accuracy(config, quick=quick, jobs=jobs)
-    print(table(result))
+def main(
+    config: Config, json_path: Path | None, quick: bool, jobs: int | None, validation: bool = False
+) -> int:
+    result = run_accuracy(config, quick=quick, jobs=jobs, validation=validation)
+    print(families_table(result) if validation else table(result))
+    if validation:
+        print("\n" + verdict_table(result))
     print(f"\n{len(result['cases'])} runs in {result['wall_s']:.1f} s on {result['machine']['summary']}")
     save_result(json_path, result)
     return 0

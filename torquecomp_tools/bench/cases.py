@@ -17,6 +17,7 @@ from typing import Any
 
 from firmware_py.config import Config
 from firmware_py.estimator import Estimator
+from firmware_py.laws import DEFAULT_LAW
 from firmware_py.loop import NullSink, replay_frames
 from firmware_py.measurement import QUANTITY_UNITS, Measurement
 from firmware_py.replay import RecordingLoop
@@ -27,6 +28,8 @@ from vcan_sim.ideal import fill_measurement
 from vcan_sim.profiles import CProfile, GradeProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
+
+from .bound import ADAPTING_STATES, SensorNoise, crb_sigma
 
 _NAMES = tuple(QUANTITY_UNITS)
 TICK_S = 0.01
@@ -99,6 +102,7 @@ class Trajectory:
     adapt_periods: int
     adapting_steps: int
     state_final: int
+    state: array[float] = field(default_factory=lambda: array("d"))  # EstState per step
 
 
 def _c_at(run: SimRun, t_s: float) -> float:
@@ -111,7 +115,7 @@ def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:
     cfg = with_estimator_overrides(config, law, run.case.c0)
     est = Estimator(cfg.vehicle, cfg.estimator, cfg.law_params[law])
     m = Measurement()
-    t_hist, c_hist, truth = array("d"), array("d"), array("d")
+    t_hist, c_hist, truth, states = array("d"), array("d"), array("d"), array("d")
     for k, snapshot in enumerate(run.snapshots):
         for name, value in zip(_NAMES, snapshot, strict=True):
             setattr(m, name, value)
@@ -120,7 +124,8 @@ def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:
         t_hist.append(t)
         c_hist.append(est.c_hat)
         truth.append(run.c_true[k])
-    return Trajectory(t_hist, c_hist, truth, est.adapt_periods, est.adapting_steps, int(est.state))
+        states.append(float(est.state))
+    return Trajectory(t_hist, c_hist, truth, est.adapt_periods, est.adapting_steps, int(est.state), states)
 
 
 def run_production(config: Config, run: SimRun, law: str) -> Trajectory:
@@ -136,8 +141,46 @@ def run_production(config: Config, run: SimRun, law: str) -> Trajectory:
     truth = array("d", (_c_at(run, t) for t in t_hist))
     est = comp.estimator
     return Trajectory(
-        t_hist, loop.columns["c_hat"], truth, est.adapt_periods, est.adapting_steps, int(est.state)
+        t_hist,
+        loop.columns["c_hat"],
+        truth,
+        est.adapt_periods,
+        est.adapting_steps,
+        int(est.state),
+        loop.columns["state"],
     )
+
+
+#: The production tier's sensors: vcan-sim's default ECUs (dither ½ LSB) on the project's DBC
+#: (wheel speeds 1/32 km/h, motor speed 0.25 rpm, every input frame at 10 ms).
+PRODUCTION_NOISE_DITHER = 1.0
+WHEEL_LSB_KMH = 1.0 / 32.0
+SPEED_LSB_RPM = 0.25
+
+
+def run_crb_sigma(config: Config, run: SimRun, traj: Trajectory) -> float | None:
+    """The Cramér-Rao bound of C for this run (`bound.crb_sigma`): the run's true map torque and
+    gear at the steps `traj` adapted on, the production tier's sensor noise."""
+    vehicle = config.vehicle
+    params = config.law_params.get(DEFAULT_LAW)
+    all_wheels = bool(getattr(params, "use_all_wheels", False))
+    noise = SensorNoise.quantised(
+        PRODUCTION_NOISE_DITHER,
+        WHEEL_LSB_KMH,
+        SPEED_LSB_RPM,
+        vehicle.wheel_radius_m,
+        wheels=4 if all_wheels else len(vehicle.driven_wheels),
+    )
+    i_torque = _NAMES.index("engine_torque_nominal_nm")
+    i_gear = _NAMES.index("gear")
+    last = len(run.snapshots) - 1
+    torque, gear, adapting = array("d"), array("d"), []
+    for t, state in zip(traj.t_s, traj.state, strict=True):
+        snap = run.snapshots[min(max(round(t / TICK_S) - 1, 0), last)]
+        torque.append(snap[i_torque])
+        gear.append(snap[i_gear])
+        adapting.append(state in ADAPTING_STATES)
+    return crb_sigma(vehicle, noise, torque, gear, adapting, TICK_S)
 
 
 def metrics(traj: Trajectory, settle_s: float = 300.0) -> dict[str, float | None]:

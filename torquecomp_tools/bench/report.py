@@ -1,6 +1,7 @@
 """`torquecomp bench report`: the README's Results section, rebuilt from the benches' JSON files.
 
-Reads `accuracy.json`, `perf.json`, `hil.json` and `hil-flood.json` from the results folder
+Reads `accuracy.json` (the tuning set), `accuracy-validation.json` (the validation set),
+`perf.json`, `hil.json` and `hil-flood.json` from the results folder
 (those present), renders their tables with the same functions the benches print with, and
 replaces the text between the README's `<!-- results:begin -->` and `<!-- results:end -->`.
 """
@@ -44,6 +45,26 @@ def render(results: Path) -> str:
             f"in {acc['wall_s']:.0f} s (`torquecomp bench accuracy --json {results}/accuracy.json`).",
             "",
             accuracy.table(acc),
+            "",
+            "Per case family (production tier; CRB σ: the rms of the runs' own Cramér-Rao bounds):",
+            "",
+            accuracy.families_table(acc),
+            "",
+        ]
+    val = _load(results / "accuracy-validation.json")
+    if val is not None:
+        seeds = val.get("seeds") or [0]
+        parts += [
+            "### Accuracy on the validation set",
+            "",
+            f"Seeds {min(seeds)}-{max(seeds)}, never looked at while designing (docs/laws.md); "
+            f"{len(val['cases'])} runs in {val['wall_s']:.0f} s on {val['machine']['summary']} "
+            f"(`torquecomp bench accuracy --validation --json {results}/accuracy-validation.json`). "
+            "Production tier per case family, then the targets:",
+            "",
+            accuracy.families_table(val),
+            "",
+            accuracy.verdict_table(val),
             "",
         ]
     prf = _load(results / "perf.json")

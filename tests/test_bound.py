@@ -1,0 +1,124 @@
+"""The per-run Cramér-Rao bound of C (torquecomp_tools.bench.bound) and the accuracy bench's
+family statistics and validation set."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from firmware_py.vehicle import VehicleParams
+from torquecomp_tools.bench.accuracy import (
+    TUNING_CYCLE_SEEDS,
+    TUNING_PAPER_SEEDS,
+    VALIDATION_FIRST_SEED,
+    cases_for,
+    families,
+    family_figures,
+)
+from torquecomp_tools.bench.bound import SensorNoise, crb_sigma
+
+DT_S = 0.01
+
+
+def _sine(amplitude_nm: float, freq_hz: float, seconds: float) -> list[float]:
+    return [amplitude_nm * math.sin(2.0 * math.pi * freq_hz * k * DT_S) for k in range(int(seconds / DT_S))]
+
+
+def test_the_bound_of_a_sine_is_the_closed_form() -> None:
+    """T' = A sin(2πft) for T seconds in one gear: ∫(dT'/dt)² dt = (2πfA)² T / 2, so
+    σ = sqrt(S / ((2πfA)² T / 2)) with S the gear's noise intensity."""
+    vehicle = VehicleParams()
+    noise = SensorNoise(0.015, 0.015, 0.01, 0.01, 2)
+    torque = _sine(10.0, 2.0, 20.0)
+    n = len(torque)
+    sigma = crb_sigma(vehicle, noise, torque, [3.0] * n, [True] * n, DT_S)
+    rate_power = (2.0 * math.pi * 2.0 * 10.0) ** 2 * 20.0 / 2.0
+    expected = math.sqrt(noise.intensity(vehicle, vehicle.gear_ratio(3)) / rate_power)
+    assert sigma == pytest.approx(expected, rel=0.01)  # central differences at 50 samples a period
+
+
+def test_the_bound_counts_only_adapting_steps_in_gear() -> None:
+    vehicle = VehicleParams()
+    noise = SensorNoise(0.015, 0.015)
+    torque = _sine(10.0, 1.0, 20.0)
+    n = len(torque)
+    full = crb_sigma(vehicle, noise, torque, [3.0] * n, [True] * n, DT_S)
+    half = crb_sigma(vehicle, noise, torque, [3.0] * n, [k < n // 2 for k in range(n)], DT_S)
+    neutral = crb_sigma(vehicle, noise, torque, [0.0] * n, [True] * n, DT_S)
+    assert full is not None and half is not None
+    assert half == pytest.approx(full * math.sqrt(2.0), rel=0.01)
+    assert neutral is None  # no gear, no information
+    assert crb_sigma(vehicle, noise, [5.0] * n, [3.0] * n, [True] * n, DT_S) is None  # no excitation
+    with pytest.raises(ValueError, match="one value per step"):
+        crb_sigma(vehicle, noise, torque, [3.0], [True] * n, DT_S)
+
+
+def test_the_wheel_noise_scales_with_the_gear_and_the_number_of_wheels() -> None:
+    """The wheels' noise reaches the left side through (k_o/i_t)·i_f: its intensity scales with
+    1/i_t², and averaging four wheels instead of two halves it."""
+    vehicle = VehicleParams()
+    wheels_only = SensorNoise(0.015, 0.0, wheels=2)
+    s3 = wheels_only.intensity(vehicle, vehicle.gear_ratio(3))
+    s5 = wheels_only.intensity(vehicle, vehicle.gear_ratio(5))
+    assert s3 / s5 == pytest.approx((vehicle.gear_ratio(5) / vehicle.gear_ratio(3)) ** 2)
+    four = SensorNoise(0.015, 0.0, wheels=4)
+    assert four.intensity(vehicle, 2.0) == pytest.approx(wheels_only.intensity(vehicle, 2.0) / 2.0)
+
+
+def test_the_quantised_sensor_noise_is_dither_and_quantisation() -> None:
+    """½ LSB of Gaussian dither and the LSB's uniform error: 1/32 km/h at 0.336 m is 0.0149 rad/s."""
+    noise = SensorNoise.quantised(1.0, 1.0 / 32.0, 0.25, 0.336)
+    lsb = 1.0 / 32.0 / 3.6 / 0.336
+    assert noise.wheel_sigma_rad_s == pytest.approx(lsb * math.sqrt(0.25 + 1.0 / 12.0))
+    assert noise.wheel_sigma_rad_s == pytest.approx(0.0149, abs=0.0001)
+    assert SensorNoise.quantised(0.0, 1.0 / 32.0, 0.25, 0.336).wheel_sigma_rad_s == pytest.approx(
+        lsb / math.sqrt(12.0)
+    )
+
+
+def _row(error: float, crb: float | None, scenario: str = "paper", c_true: float = 0.77) -> dict:
+    return {
+        "error": error,
+        "crb_sigma": crb,
+        "scenario": scenario,
+        "case": scenario,
+        "c_true": c_true,
+        "c0": 1.0,
+        "law": "filtered_rls",
+        "tier": "production",
+    }
+
+
+def test_family_figures_are_the_sample_statistics() -> None:
+    rows = [_row(e, 0.01) for e in (-0.02, 0.0, 0.01, 0.03)]
+    f = family_figures(rows)
+    mean = 0.005
+    sd = math.sqrt(sum((e - mean) ** 2 for e in (-0.02, 0.0, 0.01, 0.03)) / 3)
+    assert f["runs"] == 4 and f["bias"] == pytest.approx(mean) and f["sigma"] == pytest.approx(sd)
+    assert f["bias_stderr"] == pytest.approx(sd / 2.0)
+    assert f["crb_sigma"] == pytest.approx(0.01) and f["efficiency"] == pytest.approx(sd / 0.01)
+    assert f["bias_sigma"] == pytest.approx(mean / sd)
+    assert f["median_abs_error"] == pytest.approx(0.015) and f["max_abs_error"] == 0.03
+    assert f["above_0_01"] == 2
+    # the bound is the rms of the runs' bounds: what an efficient estimator's spread would be
+    g = family_figures([_row(0.0, 0.01), _row(0.01, 0.02)])
+    assert g["crb_sigma"] == pytest.approx(math.sqrt((0.01**2 + 0.02**2) / 2))
+
+
+def test_families_group_each_paper_case_and_all_of_them() -> None:
+    rows = [_row(0.001 * k, 0.006, c_true=c) for k, c in enumerate((0.77, 0.77, 1.2, 1.2))]
+    rows.append(_row(0.02, 0.003, scenario="wltc", c_true=0.9))
+    names = {f["family"]: f["runs"] for f in families(rows)}
+    assert names == {"paper C 0.77 from 1.00": 2, "paper C 1.20 from 1.00": 2, "paper (all)": 4, "wltc": 1}
+
+
+def test_the_validation_set_is_large_and_disjoint_from_the_tuning_set() -> None:
+    tuning = cases_for(quick=False)
+    validation = cases_for(quick=False, validation=True)
+    paper = [c for c in validation if c.scenario == "paper"]
+    assert len(paper) >= 216
+    assert {c.seed for c in tuning} == set(TUNING_PAPER_SEEDS) | set(TUNING_CYCLE_SEEDS)
+    assert min(c.seed for c in validation) >= VALIDATION_FIRST_SEED > max(c.seed for c in tuning)
+    for label in ("wltc", "udds+300kg", "us06+grade", "hwfet+2%", "wltc-ageing"):
+        assert len({c.seed for c in validation if c.name == label}) >= 3
