@@ -61,11 +61,27 @@ else:
 """
 
 
+def _contract_shim(tree: Path, scratch: Path) -> Path:
+    """A folder holding `torquecomp_contract` as a link to the tree's dbc/: the contract package
+    lives in a folder of another name, so the tree on the path alone leaves the installed one (this
+    checkout's DBC and configuration, which an older tree's firmware may not read)."""
+    shim = scratch / "tree-packages"
+    shim.mkdir(exist_ok=True)
+    link = shim / "torquecomp_contract"
+    if not link.is_symlink():
+        link.symlink_to((tree / "dbc").resolve(), target_is_directory=True)
+    return shim
+
+
 def _instructions(frames_file: Path, n: int, mode: str, tree: Path | None) -> int:
     """Instructions (cachegrind's I refs) of one child run over the first `n` frames."""
     env = dict(os.environ, PYTHONHASHSEED="0")
-    if tree is not None:  # another checkout's firmware_py ahead of this one
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(tree), env.get("PYTHONPATH", "")) if p)
+    if tree is not None:  # another checkout's packages ahead of this one's
+        env["PYTHONPATH"] = os.pathsep.join(
+            p
+            for p in (str(tree), str(_contract_shim(tree, frames_file.parent)), env.get("PYTHONPATH", ""))
+            if p
+        )
     command = [
         "setarch",
         "-R",
