@@ -122,3 +122,18 @@ def test_the_validation_set_is_large_and_disjoint_from_the_tuning_set() -> None:
     assert min(c.seed for c in validation) >= VALIDATION_FIRST_SEED > max(c.seed for c in tuning)
     for label in ("wltc", "udds+300kg", "us06+grade", "hwfet+2%", "wltc-ageing"):
         assert len({c.seed for c in validation if c.name == label}) >= 3
+
+
+def test_bench_draws_holds_one_draw_and_stays_on_tuning_seeds(shipped_config) -> None:
+    from torquecomp_tools.bench.draws import _case, run_draws
+
+    timing = _case("timing", 0.77, 1.0, 4, 1)
+    noise = _case("noise", 0.77, 1.0, 4, 1)
+    assert (timing.timing_seed, timing.noise_seed) == (4, 1)
+    assert (noise.timing_seed, noise.noise_seed) == (1, 4)
+    both = _case("both", 0.77, 1.0, 4, 1)
+    assert (both.seed, both.timing_seed, both.noise_seed) == (4, None, None)
+    with pytest.raises(ValueError, match="tuning seeds only"):
+        run_draws(shipped_config, 12, VALIDATION_FIRST_SEED)
+    with pytest.raises(ValueError, match="tuning seeds only"):
+        run_draws(shipped_config, VALIDATION_FIRST_SEED, 1)

@@ -221,3 +221,24 @@ def test_frames_carry_the_quantised_plant_values() -> None:
     for (kmh,), d in zip(seen["ABS_1"], decoded["ABS_1"], strict=True):
         assert d["WhlSpdFL"] == d["WhlSpdRR"] == pytest.approx(q(kmh, 0.03125), abs=1e-9)
     assert any(d["EngRunning"] == 1 for d in decoded["ENG_1"])
+
+
+def test_the_timing_and_the_noise_of_a_seed_can_be_drawn_apart() -> None:
+    """`timing_seed` and `noise_seed` take over one draw each from `seed` (bench draws): with both
+    set to another seed's the frames are that seed's, bit for bit; with one set, that draw follows
+    it and the other stays the own seed's."""
+
+    def frames(behaviour: EcuBehaviour) -> tuple[dict[str, float], list[tuple[int, int, bytes]]]:
+        stream = FrameStream(build_simulation(ScenarioConfig("paper", duration_s=2.0)), PACKERS, behaviour)
+        return stream.ecu_phase_s, list(stream.frames(2.0))
+
+    phase5, five = frames(EcuBehaviour(seed=5))
+    phase7, seven = frames(EcuBehaviour(seed=7))
+    assert frames(EcuBehaviour(seed=7, timing_seed=5, noise_seed=5)) == (phase5, five)
+    timing5, t5 = frames(EcuBehaviour(seed=7, timing_seed=5))
+    noise5, n5 = frames(EcuBehaviour(seed=7, noise_seed=5))
+    assert timing5 == phase5 and noise5 == phase7
+    assert [f[0] for f in t5] == [f[0] for f in five]  # the stamps are seed 5's ...
+    assert [f[2] for f in t5] != [f[2] for f in five]  # ... the payloads' noise is not
+    assert [f[0] for f in n5] == [f[0] for f in seven]
+    assert [f[2] for f in n5] != [f[2] for f in seven]

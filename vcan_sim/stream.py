@@ -83,6 +83,9 @@ class EcuBehaviour:
             one latency: all frames leave in one burst, s (None: a phase and latency per ECU).
         key: the 16-byte SecOC key signing the secured frames (None: they are not signed).
         freshness_start: the first freshness value of every secured message.
+        timing_seed: seeds the phases, latencies and jitter instead of `seed` (None: `seed`), so
+            that the timing and the noise of a run can be drawn apart (`torquecomp bench draws`).
+        noise_seed: seeds the sensor noise instead of `seed` (None: `seed`).
     """
 
     seed: int = 0
@@ -92,6 +95,8 @@ class EcuBehaviour:
     burst_phase_s: float | None = None
     key: bytes | None = field(default=None, repr=False)
     freshness_start: int = 1
+    timing_seed: int | None = None
+    noise_seed: int | None = None
 
 
 def _rng(seed: int, purpose: str) -> random.Random:
@@ -194,7 +199,7 @@ class FrameStream:
                     self.signers[name] = signer
                     slot.sign = signer.sign
         # phases and latencies per ECU, drawn in a fixed order
-        timing = _rng(config.seed, "timing")
+        timing = _rng(config.seed if config.timing_seed is None else config.timing_seed, "timing")
         by_ecu: dict[str, list[_Slot]] = {}
         for name in sorted(self.slots):
             slot = self.slots[name]
@@ -291,7 +296,8 @@ class FrameStream:
         ems = sim.ems
         tcu = sim.tcu
         hcu = sim.supervisor
-        gauss = _rng(self.config.seed, "noise").gauss
+        noise_seed = self.config.seed if self.config.noise_seed is None else self.config.noise_seed
+        gauss = _rng(noise_seed, "noise").gauss
         k = 0.5 * self.config.noise
         s_rpm = 0.25 * k
         s_nm = 0.1 * k

@@ -36,6 +36,16 @@ def add_parser(sub: Any) -> None:
     )
     p.set_defaults(func=_accuracy)
 
+    p = actions.add_parser("draws", help="which draw of a seed (ECU timing or sensor noise) moves the error")
+    add_config_option(p)
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--seeds", type=int, default=12, metavar="N", help="tuning seeds 1..N (default 12)")
+    p.add_argument(
+        "--fixed", type=int, default=1, metavar="S", help="the seed whose draw is held (default 1)"
+    )
+    p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
+    p.set_defaults(func=_draws)
+
     p = actions.add_parser(
         "perf", help="step time, allocation, replay throughput against a bare cantools decode"
     )
@@ -157,6 +167,12 @@ def _accuracy(args: argparse.Namespace) -> int:
     from .accuracy import main
 
     return main(config_from(args), args.json, args.quick, args.jobs, args.validation)
+
+
+def _draws(args: argparse.Namespace) -> int:
+    from .draws import main
+
+    return main(config_from(args), args.json, args.seeds, args.fixed, args.jobs)
 
 
 def _perf(args: argparse.Namespace) -> int:

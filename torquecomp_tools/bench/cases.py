@@ -48,6 +48,8 @@ class Case:
     grade: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
     payload_kg: float = 0.0
     label: str = ""
+    timing_seed: int | None = None  # the ECU timing's draw, if not `seed`'s (EcuBehaviour)
+    noise_seed: int | None = None  # the sensor noise's draw, if not `seed`'s
 
     @property
     def name(self) -> str:
@@ -77,7 +79,11 @@ def simulate(case: Case) -> SimRun:
     c_profile = CProfile(case.c_true, c_end, total)
     scenario = dataclasses.replace(scenario, duration_s=total, c_true=c_profile)
     sim = build_simulation(scenario)
-    stream = FrameStream(sim, build_packers(load_database()), EcuBehaviour(seed=case.seed))
+    stream = FrameStream(
+        sim,
+        build_packers(load_database()),
+        EcuBehaviour(seed=case.seed, timing_seed=case.timing_seed, noise_seed=case.noise_seed),
+    )
     m = Measurement()
     run = SimRun(case, [], [])
 
