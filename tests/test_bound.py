@@ -133,6 +133,7 @@ def test_bench_draws_holds_one_draw_and_stays_on_tuning_seeds(shipped_config) ->
     assert (noise.timing_seed, noise.noise_seed) == (1, 4)
     both = _case("both", 0.77, 1.0, 4, 1)
     assert (both.seed, both.timing_seed, both.noise_seed) == (4, None, None)
+    assert timing.noise_per_message and noise.noise_per_message and both.noise_per_message
     with pytest.raises(ValueError, match="tuning seeds only"):
         run_draws(shipped_config, 12, VALIDATION_FIRST_SEED)
     with pytest.raises(ValueError, match="tuning seeds only"):

@@ -242,3 +242,20 @@ def test_the_timing_and_the_noise_of_a_seed_can_be_drawn_apart() -> None:
     assert [f[2] for f in t5] != [f[2] for f in five]  # ... the payloads' noise is not
     assert [f[0] for f in n5] == [f[0] for f in seven]
     assert [f[2] for f in n5] != [f[2] for f in seven]
+
+
+def test_a_noise_stream_per_message_keeps_the_noise_when_the_timing_changes() -> None:
+    """The paper scenario cruises at a constant speed before the engine starts, so ABS_1 carries
+    the same speed plus noise whenever it is sampled. With `noise_per_message`, another timing
+    draw leaves its frames bit for bit; with the one shared stream (the default), the other
+    messages' frames take other places in it and ABS_1's noise changes."""
+
+    def abs_1(behaviour: EcuBehaviour) -> list[bytes]:
+        stream = FrameStream(build_simulation(ScenarioConfig("paper", duration_s=1.5)), PACKERS, behaviour)
+        fid = PACKERS["ABS_1"].frame_id
+        return [data for _, cid, data in stream.frames(1.5) if cid == fid][:100]
+
+    own = abs_1(EcuBehaviour(seed=5, noise_per_message=True))
+    assert own == abs_1(EcuBehaviour(seed=5, timing_seed=9, noise_per_message=True))
+    assert abs_1(EcuBehaviour(seed=5)) != abs_1(EcuBehaviour(seed=5, timing_seed=9))
+    assert own != abs_1(EcuBehaviour(seed=5, noise_seed=9, noise_per_message=True))

@@ -86,6 +86,10 @@ class EcuBehaviour:
         timing_seed: seeds the phases, latencies and jitter instead of `seed` (None: `seed`), so
             that the timing and the noise of a run can be drawn apart (`torquecomp bench draws`).
         noise_seed: seeds the sensor noise instead of `seed` (None: `seed`).
+        noise_per_message: each message draws its noise from a stream of its own. With one stream
+            (the default, what every result so far used) the noise goes to the frames in emission
+            order, so another timing also reorders the noise: with a stream per message, a timing
+            drawn apart leaves the noise realisation as it was.
     """
 
     seed: int = 0
@@ -97,6 +101,7 @@ class EcuBehaviour:
     freshness_start: int = 1
     timing_seed: int | None = None
     noise_seed: int | None = None
+    noise_per_message: bool = False
 
 
 def _rng(seed: int, purpose: str) -> random.Random:
@@ -297,7 +302,16 @@ class FrameStream:
         tcu = sim.tcu
         hcu = sim.supervisor
         noise_seed = self.config.seed if self.config.noise_seed is None else self.config.noise_seed
-        gauss = _rng(noise_seed, "noise").gauss
+        shared = _rng(noise_seed, "noise").gauss
+
+        def stream(name: str) -> Callable[[float, float], float]:
+            return _rng(noise_seed, f"noise/{name}").gauss if self.config.noise_per_message else shared
+
+        noise_eng_1 = stream("ENG_1")
+        noise_eng_2 = stream("ENG_2")
+        noise_mot_1 = stream("MOT_1")
+        noise_tcu_1 = stream("TCU_1")
+        noise_abs_1 = stream("ABS_1")
         k = 0.5 * self.config.noise
         s_rpm = 0.25 * k
         s_nm = 0.1 * k
@@ -308,7 +322,11 @@ class FrameStream:
             w = plant.engine_speed_rad_s
             t = plant.engine_torque_nominal_nm()
             if w > 0.0:
-                return (w * RPM_PER_RAD_S + gauss(0.0, s_rpm), t + gauss(0.0, s_nm), float(ems.running))
+                return (
+                    w * RPM_PER_RAD_S + noise_eng_1(0.0, s_rpm),
+                    t + noise_eng_1(0.0, s_nm),
+                    float(ems.running),
+                )
             return (0.0, t, float(ems.running))
 
         def eng_2() -> tuple[float, ...]:
@@ -316,19 +334,23 @@ class FrameStream:
             fr = plant.engine_torque_friction_nm()
             isg = plant.isg_torque_nm
             if plant.engine_speed_rad_s > 0.0:
-                return (ind + gauss(0.0, s_nm), fr + gauss(0.0, s_nm), isg + gauss(0.0, s_nm))
+                return (
+                    ind + noise_eng_2(0.0, s_nm),
+                    fr + noise_eng_2(0.0, s_nm),
+                    isg + noise_eng_2(0.0, s_nm),
+                )
             return (ind, fr, isg)
 
         def mot_1() -> tuple[float, ...]:
             w = plant.motor_speed_rad_s * RPM_PER_RAD_S
             if w != 0.0:
-                w += gauss(0.0, s_rpm)
-            return (w, plant.motor_torque_nm + gauss(0.0, s_nm))
+                w += noise_mot_1(0.0, s_rpm)
+            return (w, plant.motor_torque_nm + noise_mot_1(0.0, s_nm))
 
         def tcu_1() -> tuple[float, ...]:
             w = plant.motor_speed_rad_s * RPM_PER_RAD_S
             if w != 0.0:
-                w += gauss(0.0, s_rpm)
+                w += noise_tcu_1(0.0, s_rpm)
             return (
                 float(tcu.gear),
                 float(tcu.shift_in_progress),
@@ -341,10 +363,10 @@ class FrameStream:
             if v == 0.0:
                 return (0.0, 0.0, 0.0, 0.0)
             return (
-                v + gauss(0.0, s_kmh),
-                v + gauss(0.0, s_kmh),
-                v + gauss(0.0, s_kmh),
-                v + gauss(0.0, s_kmh),
+                v + noise_abs_1(0.0, s_kmh),
+                v + noise_abs_1(0.0, s_kmh),
+                v + noise_abs_1(0.0, s_kmh),
+                v + noise_abs_1(0.0, s_kmh),
             )
 
         def hcu_1() -> tuple[float, ...]:

@@ -50,6 +50,7 @@ class Case:
     label: str = ""
     timing_seed: int | None = None  # the ECU timing's draw, if not `seed`'s (EcuBehaviour)
     noise_seed: int | None = None  # the sensor noise's draw, if not `seed`'s
+    noise_per_message: bool = False  # a noise stream per message (EcuBehaviour)
 
     @property
     def name(self) -> str:
@@ -79,11 +80,13 @@ def simulate(case: Case) -> SimRun:
     c_profile = CProfile(case.c_true, c_end, total)
     scenario = dataclasses.replace(scenario, duration_s=total, c_true=c_profile)
     sim = build_simulation(scenario)
-    stream = FrameStream(
-        sim,
-        build_packers(load_database()),
-        EcuBehaviour(seed=case.seed, timing_seed=case.timing_seed, noise_seed=case.noise_seed),
+    behaviour = EcuBehaviour(
+        seed=case.seed,
+        timing_seed=case.timing_seed,
+        noise_seed=case.noise_seed,
+        noise_per_message=case.noise_per_message,
     )
+    stream = FrameStream(sim, build_packers(load_database()), behaviour)
     m = Measurement()
     run = SimRun(case, [], [])
 

@@ -3,7 +3,9 @@
 A seed draws the ECUs' timing (phases, latencies, jitter) and the sensor noise (`EcuBehaviour`).
 The bench runs the paper scenario's three cases on the production tier three ways over tuning
 seeds 1..N: the timing drawn per seed with the noise held at seed `--fixed`'s draw, the noise drawn
-per seed with the timing held, and both drawn per seed (as `bench accuracy`). Per set it reports
+per seed with the timing held, and both drawn per seed. Each message draws its noise from a
+stream of its own here (`EcuBehaviour.noise_per_message`), unlike `bench accuracy`: with one stream
+in emission order, another timing would hand the frames other noise too. Per set it reports
 the mean error, the spread σ, the runs' Cramér-Rao bound and the per-seed mean over the three
 cases (a draw that is bad for the law shows in all three). Only tuning seeds: a seed from the
 validation set's range is refused.
@@ -31,11 +33,13 @@ SETS = ("timing", "noise", "both")
 
 
 def _case(kind: str, c_true: float, c0: float, seed: int, fixed: int) -> Case:
+    """One run of a set; every set draws its noise per message, so that a timing drawn apart
+    leaves the noise realisation alone (`EcuBehaviour.noise_per_message`)."""
     if kind == "timing":
-        return Case("paper", c_true, c0, seed, timing_seed=seed, noise_seed=fixed)
+        return Case("paper", c_true, c0, seed, timing_seed=seed, noise_seed=fixed, noise_per_message=True)
     if kind == "noise":
-        return Case("paper", c_true, c0, seed, timing_seed=fixed, noise_seed=seed)
-    return Case("paper", c_true, c0, seed)
+        return Case("paper", c_true, c0, seed, timing_seed=fixed, noise_seed=seed, noise_per_message=True)
+    return Case("paper", c_true, c0, seed, noise_per_message=True)
 
 
 def _worker(args: tuple[Config, str, Case]) -> dict[str, Any]:
