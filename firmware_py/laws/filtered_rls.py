@@ -86,6 +86,8 @@ class FilteredRlsLaw(Law):
         uncertainty: estimated standard uncertainty of Ĉ (1σ), dimensionless.
         information: information behind Ĉ, in seconds of data at the reference excitation.
         residual: normalised residual power (1.0 = the predicted sensor noise alone).
+        stretch_residual: the open stretch's mean normalised residual so far (0 before its first
+            update), which `stretch_residual_limit` tests against the history's residual power.
     """
 
     __slots__ = (
