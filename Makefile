@@ -72,9 +72,11 @@ install:
 	if [ "$(CAN_LINK)" = vcan0 ]; then \
 	    install -m 0644 systemd/80-vcan0.netdev $(DESTDIR)$(NETWORKDIR)/ && \
 	    install -m 0644 systemd/vcan-sim.service $(DESTDIR)$(UNITDIR)/; fi
-	install -m 0644 dbc/torquecomp_p2.dbc $(DESTDIR)$(CONFDIR)/
+	install -m 0644 dbc/torquecomp_p2.dbc dbc/torquecomp_p2_fd.dbc $(DESTDIR)$(CONFDIR)/
 	test -e $(DESTDIR)$(CONFDIR)/torquecomp.toml || \
 	    install -m 0644 dbc/torquecomp.toml $(DESTDIR)$(CONFDIR)/torquecomp.toml
+	test -e $(DESTDIR)$(CONFDIR)/torquecomp_fd.toml || \
+	    install -m 0644 dbc/torquecomp_fd.toml $(DESTDIR)$(CONFDIR)/torquecomp_fd.toml
 	if [ -z "$(DESTDIR)" ] && [ -d /run/systemd/system ]; then systemctl daemon-reload; fi
 
 clean:
