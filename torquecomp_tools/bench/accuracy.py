@@ -277,9 +277,13 @@ def families_table(result: dict[str, Any], tier: str = "production") -> str:
         "| worst | > 0.01 |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for f in result.get("families", []):
-        if f["tier"] != tier:
-            continue
+
+    def rank(f: dict[str, Any]) -> int:  # the paper cases, then all of them, then the cycles
+        name = str(f["family"])
+        return 0 if name.startswith("paper C") else (1 if name == "paper (all)" else 2)
+
+    chosen = [f for f in result.get("families", []) if f["tier"] == tier]
+    for f in sorted(chosen, key=lambda f: (LAWS.index(f["law"]), rank(f))):
         lines.append(
             f"| {f['family']} | {f['law']} | {f['runs']} | {_signed(f['bias'])} | {_fmt(f['sigma'])} "
             f"| {_fmt(f['crb_sigma'])} | {_ratio(f['efficiency'])} | {_ratio(f['bias_sigma'], True)} "
