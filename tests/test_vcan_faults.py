@@ -220,11 +220,19 @@ def test_link_down_and_up_the_daemon_recovers_by_itself(run: FaultRun) -> None:
     assert run.alive_after_kill and run.daemon_rc == 0
 
 
-def test_link_recovery_of_the_receive_side_is_logged(run: FaultRun) -> None:
-    drops = _log_after(run, r"warning .*(receive failed|dropped|cannot be opened)")
-    assert drops, run.daemon_log
-    after = run.daemon_log[run.daemon_log.rindex(drops[-1]) :].splitlines()[1:]
-    assert any(re.search(r"(receiv|frames).{0,40}again|recover", ln, re.I) for ln in after), after
+def test_link_recovery_is_logged_by_the_side_that_saw_the_outage(run: FaultRun) -> None:
+    """The kernel reports a CAN link going down once per socket: ENETDOWN as the socket's pending
+    error (raw_notifier, NETDEV_DOWN), which the next receive or send on it takes and clears. The
+    reader usually takes it, waiting in its receive; under load the loop's send sometimes comes
+    first, and then the reader sees no error at all. Whichever side saw the outage logs it, and
+    after it that its own direction works again."""
+    receive = _log_after(run, r"warning .*(receive failed|dropped|cannot be opened)")
+    send = _log_after(run, r"warning .*send failed")
+    assert receive or send, run.daemon_log
+    for seen, again in ((receive, r"(receiv|frames).{0,40}again|recover"), (send, r"send works again")):
+        if seen:
+            after = run.daemon_log[run.daemon_log.rindex(seen[-1]) :].splitlines()[1:]
+            assert any(re.search(again, ln, re.I) for ln in after), after
 
 
 def test_simulator_survives_the_link_going_down(run: FaultRun) -> None:
