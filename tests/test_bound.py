@@ -138,3 +138,11 @@ def test_bench_draws_holds_one_draw_and_stays_on_tuning_seeds(shipped_config) ->
         run_draws(shipped_config, 12, VALIDATION_FIRST_SEED)
     with pytest.raises(ValueError, match="tuning seeds only"):
         run_draws(shipped_config, VALIDATION_FIRST_SEED, 1)
+
+
+def test_bench_draws_table_shows_a_missing_figure_as_a_dash() -> None:
+    from torquecomp_tools.bench.draws import table
+
+    f = {"runs": 3, "bias": -0.001, "sigma": 0.005, "crb_sigma": None, "efficiency": None}
+    result = {"fixed_seed": 1, "sets": {"noise": {**f, "per_seed_mean_sigma": None}}}
+    assert table(result).splitlines()[-1] == "| noise | timing 1 | 3 | -0.0010 | 0.0050 | - | - | - |"

@@ -106,10 +106,14 @@ def table(result: dict[str, Any]) -> str:
     for kind, f in result["sets"].items():
         lines.append(
             f"| {kind} | {held[kind]} {result['fixed_seed'] if kind != 'both' else ''} | {f['runs']} "
-            f"| {f['bias']:+.4f} | {f['sigma']:.4f} | {f['crb_sigma']:.4f} | {f['efficiency']:.2f} "
-            f"| {f['per_seed_mean_sigma']:.4f} |"
+            f"| {_num(f['bias'], '+.4f')} | {_num(f['sigma'], '.4f')} | {_num(f['crb_sigma'], '.4f')} "
+            f"| {_num(f['efficiency'], '.2f')} | {_num(f['per_seed_mean_sigma'], '.4f')} |"
         )
     return "\n".join(lines)
+
+
+def _num(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
 
 
 def main(config: Config, json_path: Path | None, seeds: int, fixed: int, jobs: int | None) -> int:
