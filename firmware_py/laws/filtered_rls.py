@@ -86,8 +86,8 @@ class FilteredRlsLaw(Law):
         uncertainty: estimated standard uncertainty of Ĉ (1σ), dimensionless.
         information: information behind Ĉ, in seconds of data at the reference excitation.
         residual: normalised residual power (1.0 = the predicted sensor noise alone).
-        stretch_residual: the open stretch's mean normalised residual so far (0 before its first
-            update), which `stretch_residual_limit` tests against the history's residual power.
+        stretch_residual: (property) the open stretch's mean normalised residual so far, which
+            `stretch_residual_limit` tests against the history's residual power.
     """
 
     __slots__ = (
@@ -180,7 +180,6 @@ class FilteredRlsLaw(Law):
         "information",
         "params",
         "residual",
-        "stretch_residual",
         "uncertainty",
         "wheels",
     )
@@ -232,7 +231,6 @@ class FilteredRlsLaw(Law):
         self._guard_k2 = p.outlier_sigma * p.outlier_sigma
         self._res_limit = p.stretch_residual_limit
         self._res0 = 1.0
-        self.stretch_residual = 0.0
         self._converged_once = False
         self._suspect_left = 0
         self._refused = 0
@@ -364,7 +362,6 @@ class FilteredRlsLaw(Law):
         self._res0 = self.residual
         self._s_ee = 0.0
         self._s_ne = 0
-        self.stretch_residual = 0.0
 
     def _ta(self, m: Measurement) -> float:
         if self.params.use_input_shaft_speed:
@@ -616,12 +613,12 @@ class FilteredRlsLaw(Law):
         self.residual += (we2 - self.residual) * self._res_alpha
         # the stretch's own fit: its mean normalised residual against the history's level
         self._s_ee += we2
-        self._s_ne += 1
-        self.stretch_residual = self._s_ee / self._s_ne
+        n_e = self._s_ne + 1
+        self._s_ne = n_e
         if (
             self._res_limit > 0.0
-            and self._s_ne >= self._res_min_steps
-            and self.stretch_residual > self._res_limit * (self._res0 if self._res0 > 1.0 else 1.0)
+            and n_e >= self._res_min_steps
+            and self._s_ee > self._res_limit * (self._res0 if self._res0 > 1.0 else 1.0) * n_e
         ):
             self._drop_stretch()
             self._mark(False)
@@ -660,6 +657,11 @@ class FilteredRlsLaw(Law):
         if self._refused >= self.params.outlier_limit:
             self._drop_stretch()
         return True
+
+    @property
+    def stretch_residual(self) -> float:
+        """The open stretch's mean normalised residual so far (0 before its first update)."""
+        return self._s_ee / self._s_ne if self._s_ne else 0.0
 
     def _drop_stretch(self) -> None:
         """The stretch goes, none of it folded in (its residual power neither): Ĉ back where the

@@ -285,19 +285,11 @@ def families_table(result: dict[str, Any], tier: str = "production") -> str:
     chosen = [f for f in result.get("families", []) if f["tier"] == tier]
     for f in sorted(chosen, key=lambda f: (LAWS.index(f["law"]), rank(f))):
         lines.append(
-            f"| {f['family']} | {f['law']} | {f['runs']} | {_signed(f['bias'])} | {_fmt(f['sigma'])} "
-            f"| {_fmt(f['crb_sigma'])} | {_ratio(f['efficiency'])} | {_ratio(f['bias_sigma'], True)} "
-            f"| {_fmt(f['median_abs_error'])} | {_fmt(f['max_abs_error'])} | {f['above_0_01']} |"
+            f"| {f['family']} | {f['law']} | {f['runs']} | {num(f['bias'], '+.4f')} | {num(f['sigma'])} "
+            f"| {num(f['crb_sigma'])} | {num(f['efficiency'], '.2f')} | {num(f['bias_sigma'], '+.2f')} "
+            f"| {num(f['median_abs_error'])} | {num(f['max_abs_error'])} | {f['above_0_01']} |"
         )
     return "\n".join(lines)
-
-
-def _signed(value: float | None) -> str:
-    return "-" if value is None else f"{value:+.4f}"
-
-
-def _ratio(value: float | None, signed: bool = False) -> str:
-    return "-" if value is None else (f"{value:+.2f}" if signed else f"{value:.2f}")
 
 
 def verdict_table(result: dict[str, Any]) -> str:
@@ -308,13 +300,13 @@ def verdict_table(result: dict[str, Any]) -> str:
         d, p = v[DEFAULT_LAW].get(key), v[PAPER_LAW].get(key)
         met = v[DEFAULT_LAW]["met"].get(key)
         lines.append(
-            f"| {key.replace('_', ' ')} | ≤ {target} | {_fmt(d)} | {_fmt(p)} | "
+            f"| {key.replace('_', ' ')} | ≤ {target} | {num(d)} | {num(p)} | "
             f"{'yes' if met else ('no' if d is not None else '-')} |"
         )
     for key in ("drive_cycle_max_ideal", "ageing_after_300s_max_ideal", "ageing_drift_while_held_max"):
         if key in v[DEFAULT_LAW]:
             d, p = v[DEFAULT_LAW][key], v[PAPER_LAW][key]
-            lines.append(f"| {key.replace('_', ' ')} | - | {_fmt(d)} | {_fmt(p)} | - |")
+            lines.append(f"| {key.replace('_', ' ')} | - | {num(d)} | {num(p)} | - |")
     return "\n".join(lines)
 
 
@@ -348,8 +340,9 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join([*lines, "", verdict_table(result)]) + "\n"
 
 
-def _fmt(value: float | None) -> str:
-    return "-" if value is None else f"{value:.4f}"
+def num(value: float | None, spec: str = ".4f") -> str:
+    """A figure for a table: `value` in format `spec`, or a dash where there is none."""
+    return "-" if value is None else format(value, spec)
 
 
 def main(

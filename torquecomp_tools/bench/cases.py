@@ -111,7 +111,7 @@ class Trajectory:
     adapt_periods: int
     adapting_steps: int
     state_final: int
-    state: array[float] = field(default_factory=lambda: array("d"))  # EstState per step
+    state: array[float] = field(default_factory=lambda: array("d"))  # EstState per step (production)
 
 
 def _c_at(run: SimRun, t_s: float) -> float:
@@ -124,7 +124,7 @@ def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:
     cfg = with_estimator_overrides(config, law, run.case.c0)
     est = Estimator(cfg.vehicle, cfg.estimator, cfg.law_params[law])
     m = Measurement()
-    t_hist, c_hist, truth, states = array("d"), array("d"), array("d"), array("d")
+    t_hist, c_hist, truth = array("d"), array("d"), array("d")
     for k, snapshot in enumerate(run.snapshots):
         for name, value in zip(_NAMES, snapshot, strict=True):
             setattr(m, name, value)
@@ -133,8 +133,7 @@ def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:
         t_hist.append(t)
         c_hist.append(est.c_hat)
         truth.append(run.c_true[k])
-        states.append(float(est.state))
-    return Trajectory(t_hist, c_hist, truth, est.adapt_periods, est.adapting_steps, int(est.state), states)
+    return Trajectory(t_hist, c_hist, truth, est.adapt_periods, est.adapting_steps, int(est.state))
 
 
 def run_production(config: Config, run: SimRun, law: str) -> Trajectory:
@@ -160,23 +159,23 @@ def run_production(config: Config, run: SimRun, law: str) -> Trajectory:
     )
 
 
-#: The production tier's sensors: vcan-sim's default ECUs (dither ½ LSB) on the project's DBC
-#: (wheel speeds 1/32 km/h, motor speed 0.25 rpm, every input frame at 10 ms).
-PRODUCTION_NOISE_DITHER = 1.0
-WHEEL_LSB_KMH = 1.0 / 32.0
-SPEED_LSB_RPM = 0.25
+def _lsb(db: Any, message: str, signal: str) -> float:
+    """A signal's scale in the contract `db` (the DBC's LSB, in its unit)."""
+    return float(db.get_message_by_name(message).get_signal_by_name(signal).scale)
 
 
 def run_crb_sigma(config: Config, run: SimRun, traj: Trajectory) -> float | None:
     """The Cramér-Rao bound of C for this run (`bound.crb_sigma`): the run's true map torque and
-    gear at the steps `traj` adapted on, the production tier's sensor noise."""
+    gear at the steps `traj` (a production trajectory) adapted on, the production tier's sensor
+    noise (the contract's wheel- and motor-speed LSBs, vcan-sim's default dither)."""
     vehicle = config.vehicle
     params = config.law_params.get(DEFAULT_LAW)
     all_wheels = bool(getattr(params, "use_all_wheels", False))
+    db = load_database()
     noise = SensorNoise.quantised(
-        PRODUCTION_NOISE_DITHER,
-        WHEEL_LSB_KMH,
-        SPEED_LSB_RPM,
+        EcuBehaviour(seed=run.case.seed).noise,  # the production tier's ECUs: the default dither
+        _lsb(db, "ABS_1", "WhlSpdFL"),
+        _lsb(db, "MOT_1", "MotSpeed"),
         vehicle.wheel_radius_m,
         wheels=4 if all_wheels else len(vehicle.driven_wheels),
     )

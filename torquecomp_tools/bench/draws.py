@@ -24,7 +24,7 @@ from typing import Any
 from firmware_py.config import Config
 from firmware_py.laws import DEFAULT_LAW
 
-from .accuracy import PAPER_CASES, VALIDATION_FIRST_SEED, family_figures
+from .accuracy import PAPER_CASES, VALIDATION_FIRST_SEED, family_figures, num
 from .cases import Case, run_crb_sigma, run_production, simulate
 from .machine import machine_info, save_result
 
@@ -106,14 +106,10 @@ def table(result: dict[str, Any]) -> str:
     for kind, f in result["sets"].items():
         lines.append(
             f"| {kind} | {held[kind]} {result['fixed_seed'] if kind != 'both' else ''} | {f['runs']} "
-            f"| {_num(f['bias'], '+.4f')} | {_num(f['sigma'], '.4f')} | {_num(f['crb_sigma'], '.4f')} "
-            f"| {_num(f['efficiency'], '.2f')} | {_num(f['per_seed_mean_sigma'], '.4f')} |"
+            f"| {num(f['bias'], '+.4f')} | {num(f['sigma'], '.4f')} | {num(f['crb_sigma'], '.4f')} "
+            f"| {num(f['efficiency'], '.2f')} | {num(f['per_seed_mean_sigma'], '.4f')} |"
         )
     return "\n".join(lines)
-
-
-def _num(value: float | None, spec: str) -> str:
-    return "-" if value is None else format(value, spec)
 
 
 def main(config: Config, json_path: Path | None, seeds: int, fixed: int, jobs: int | None) -> int:
