@@ -3,9 +3,13 @@
 The plant integrates at `dt_s`; every `control_period_s` (an integer number of steps) the supervisor,
 the engine ECU and the transmission controller run once and set the plant's commands, and the true
 torque constant and the grade are updated from their profiles. Time is the step count times `dt_s`.
+With `on_step` set, the plant is integrated one step at a time and `on_step(sim)` sees every step's
+state (a bench's period means); without it, a control period's steps are integrated in one call.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 from vcan_sim import ecus
 from vcan_sim.plant import Plant
@@ -48,6 +52,8 @@ class Simulation:
         plant.c_true = c_profile.at(0.0)
         plant.set_grade(grade.angle_rad(0.0))
         self._grade_varies = not grade.constant
+        #: Called after every plant step with the simulation (None: not called).
+        self.on_step: Callable[[Simulation], None] | None = None
 
     @property
     def t_s(self) -> float:
@@ -73,8 +79,15 @@ class Simulation:
                 self._control()
                 self._to_control = self.steps_per_control
             k = n_steps if n_steps < self._to_control else self._to_control
-            plant.integrate(k)
-            self.step_index += k
+            observer = self.on_step
+            if observer is None:
+                plant.integrate(k)
+                self.step_index += k
+            else:
+                for _ in range(k):
+                    plant.integrate(1)
+                    self.step_index += 1
+                    observer(self)
             self._to_control -= k
             n_steps -= k
 

@@ -47,6 +47,14 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_draws)
 
     p = actions.add_parser(
+        "phases", help="the ideal tier sampled at each phase of the 10 ms control period, and period means"
+    )
+    add_config_option(p)
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
+    p.set_defaults(func=_phases)
+
+    p = actions.add_parser(
         "perf", help="step time, allocation, replay throughput against a bare cantools decode"
     )
     add_config_option(p)
@@ -173,6 +181,12 @@ def _draws(args: argparse.Namespace) -> int:
     from .draws import main
 
     return main(config_from(args), args.json, args.seeds, args.fixed, args.jobs)
+
+
+def _phases(args: argparse.Namespace) -> int:
+    from .phases import main
+
+    return main(config_from(args), args.json, args.jobs)
 
 
 def _perf(args: argparse.Namespace) -> int:

@@ -2,9 +2,18 @@
 
 `simulate(case)` runs the plant once and keeps what both tiers need: the ECU frames as
 the bus would carry them (production tier: quantised, noisy, with phase offsets and
-jitter) and, at every 10 ms control instant, the plant's true signals as a
-`Measurement` snapshot (ideal tier: no CAN, as in the paper's simulation) with the
-true C. `run_ideal` and `run_production` then run a fresh estimator on either.
+jitter) and, at every 10 ms control instant, the plant's true signals (no CAN, as in the
+paper's simulation) with the true C. `run_ideal` and `run_production` then run a fresh
+estimator on either.
+
+The ideal tier takes each control period's **mean** of the plant's continuous signals
+(`PeriodMean`), not their value at the control instant. The supervisor commands the motor
+torque once per period and the motor follows within milliseconds, so the speeds carry a
+ripple at the command rate; one sample per period at a fixed instant aliases it into the
+law's band, by an amount that depends on where in the period the sample falls (±0.004 of C
+in the paper scenario: `torquecomp bench phases`, docs/laws.md section 6). The mean has no
+such error, so the ideal tier shows the law's own. `snapshots` keeps the instantaneous
+values (the true torque rate of the bound, the swaps of `bench decompose`).
 """
 
 from __future__ import annotations
@@ -19,7 +28,7 @@ from firmware_py.config import Config
 from firmware_py.estimator import Estimator
 from firmware_py.laws import DEFAULT_LAW
 from firmware_py.loop import NullSink, replay_frames
-from firmware_py.measurement import QUANTITY_UNITS, Measurement
+from firmware_py.measurement import INTEGER_QUANTITIES, QUANTITY_UNITS, Measurement
 from firmware_py.replay import RecordingLoop
 from firmware_py.wiring import build_compensator, with_estimator_overrides
 from vcan_sim.candump import DEFAULT_EPOCH_S
@@ -27,12 +36,56 @@ from vcan_sim.frames import build_packers, load_database
 from vcan_sim.ideal import fill_measurement
 from vcan_sim.profiles import CProfile, GradeProfile
 from vcan_sim.scenarios import ScenarioConfig, build_simulation
+from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
 
 from .bound import ADAPTING_STATES, SensorNoise, crb_sigma
 
 _NAMES = tuple(QUANTITY_UNITS)
 TICK_S = 0.01
+#: Indices in `_NAMES` of the continuous quantities (the ones a period mean averages).
+_CONTINUOUS = tuple(i for i, n in enumerate(_NAMES) if n not in INTEGER_QUANTITIES)
+
+
+class PeriodMean:
+    """Running sums of the continuous quantities over the plant steps since the last `take`."""
+
+    __slots__ = ("_count", "_m", "_sums")
+
+    def __init__(self) -> None:
+        self._m = Measurement()
+        self._sums = [0.0] * len(_CONTINUOUS)
+        self._count = 0
+
+    def add_row(self, row: tuple[Any, ...]) -> None:
+        """Add one step's values (`_NAMES` order)."""
+        sums = self._sums
+        for i, j in enumerate(_CONTINUOUS):
+            sums[i] += row[j]
+        self._count += 1
+
+    def add(self, sim: Simulation) -> None:
+        """Add the simulation's state after a plant step (`Simulation.on_step`)."""
+        fill_measurement(sim, self._m)
+        m = self._m
+        sums = self._sums
+        for i, j in enumerate(_CONTINUOUS):
+            sums[i] += getattr(m, _NAMES[j])
+        self._count += 1
+
+    def take(self, now: tuple[Any, ...]) -> tuple[Any, ...]:
+        """`now` (a snapshot, `_NAMES` order) with its continuous quantities replaced by their means
+        since the last take (unchanged if no step was added), and the sums restarted."""
+        n = self._count
+        if n == 0:
+            return now
+        out = list(now)
+        sums = self._sums
+        for i, j in enumerate(_CONTINUOUS):
+            out[j] = sums[i] / n
+            sums[i] = 0.0
+        self._count = 0
+        return tuple(out)
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,9 +116,11 @@ class SimRun:
 
     case: Case
     frames: list[tuple[float, int, bytes]]
-    snapshots: list[tuple[Any, ...]]
+    snapshots: list[tuple[Any, ...]]  # the plant's values at each control instant
     c_true: array[float] = field(default_factory=lambda: array("d"))
     wall_s: float = 0.0
+    #: The ideal tier's input: each control period's means (`PeriodMean`); empty: `snapshots`.
+    ideal_snapshots: list[tuple[Any, ...]] = field(default_factory=list)
 
 
 def simulate(case: Case) -> SimRun:
@@ -89,10 +144,14 @@ def simulate(case: Case) -> SimRun:
     stream = FrameStream(sim, build_packers(load_database()), behaviour)
     m = Measurement()
     run = SimRun(case, [], [])
+    means = PeriodMean()
+    sim.on_step = means.add
 
     def on_tick(s: Any) -> None:
         fill_measurement(s, m)
-        run.snapshots.append(tuple(getattr(m, n) for n in _NAMES))
+        now = tuple(getattr(m, n) for n in _NAMES)
+        run.snapshots.append(now)
+        run.ideal_snapshots.append(means.take(now))
         run.c_true.append(c_profile.at(s.t_s))
 
     epoch = float(DEFAULT_EPOCH_S)
@@ -120,12 +179,13 @@ def _c_at(run: SimRun, t_s: float) -> float:
 
 
 def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:
-    """The plant's signals straight into the estimator, one step per control instant."""
+    """The plant's signals straight into the estimator, one step per control instant: each
+    period's means (`run.ideal_snapshots`), or the instantaneous `run.snapshots` if it has none."""
     cfg = with_estimator_overrides(config, law, run.case.c0)
     est = Estimator(cfg.vehicle, cfg.estimator, cfg.law_params[law])
     m = Measurement()
     t_hist, c_hist, truth = array("d"), array("d"), array("d")
-    for k, snapshot in enumerate(run.snapshots):
+    for k, snapshot in enumerate(run.ideal_snapshots or run.snapshots):
         for name, value in zip(_NAMES, snapshot, strict=True):
             setattr(m, name, value)
         est.step(m, TICK_S, True, True, True)

@@ -7,6 +7,10 @@ the enable flags. The estimator is then run again on those recorded inputs, once
 are replaced by the plant's own values at the instant the loop aligned to (the step time less
 the aligner's delay; the ECUs' few tenths of a millisecond of latency aside). What a swap
 removes from the final error is that quantity's share: its noise, quantisation and sampling.
+The swapped values are the plant's instantaneous ones, so the ideal tier the swaps are compared
+with is the one on the instantaneous values at the control instants too (`ideal_error`), not
+`bench accuracy`'s ideal tier on period means (`cases.PeriodMean`): swapping every quantity
+leaves the aliasing of the 10 ms command ripple that both carry (`torquecomp bench phases`).
 
 Swap groups (any of them, comma-separated, or `all`): engine_speed, engine_torque, motor_speed,
 motor_torque, input_shaft, wheels. docs/laws.md section 5 reports a decomposition made this way.
@@ -14,6 +18,7 @@ motor_torque, input_shaft, wheels. docs/laws.md section 5 reports a decompositio
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -137,7 +142,7 @@ def decompose(config: Config, case: Case, law: str, swaps: list[str]) -> dict[st
     run = simulate(case)
     c_end = run.c_true[-1]
     rec = record(config, run, law)
-    ideal = run_ideal(config, run, law).c_hat[-1]
+    ideal = run_ideal(config, dataclasses.replace(run, ideal_snapshots=[]), law).c_hat[-1]
     rows = [{"swap": text, "error": rerun(config, run, law, rec, parse_swap(text)) - c_end} for text in swaps]
     return {
         "bench": "decompose",
@@ -169,7 +174,7 @@ def main(config: Config, args: Any) -> int:
     r = decompose(config, case, args.law or DEFAULT_LAW, list(args.swap))
     print(f"{case.scenario}, C {case.c_true:g}" + (f" -> {args.c_end:g}" if args.c_end is not None else "")
           + f", C^0 {case.c0:g}, seed {case.seed}, law {r['law']}: final C^ - C")  # fmt: skip
-    print(f"  {'ideal tier':<53s} {r['ideal_error']:+.4f}")
+    print(f"  {'ideal tier (instantaneous values, as the swaps)':<53s} {r['ideal_error']:+.4f}")
     print(f"  {'production replay':<53s} {r['production_error']:+.4f}")
     print(f"  {'its recorded inputs, re-run':<53s} {r['rerun_error']:+.4f}")
     for row in r["swaps"]:
