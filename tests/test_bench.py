@@ -144,7 +144,10 @@ def test_decompose_reproduces_the_replay_and_the_plants_inputs_give_the_ideal_ti
     from torquecomp_tools.bench.cases import Case
     from torquecomp_tools.bench.decompose import decompose, parse_swap
 
-    r = decompose(load_config(default_config_path()), Case("paper", 0.77, 1.0, 1), DEFAULT_LAW, ["all"])
+    # seed 5: a run whose production error is well away from the ideal tier's (-0.015 against
+    # +0.004), so that "the inputs explain the gap" is a test; on seed 1 the gap is 0.002 and the
+    # swap's fixed 0.0005 (the aligned instants' phase in the command period) is a quarter of it
+    r = decompose(load_config(default_config_path()), Case("paper", 0.77, 1.0, 5), DEFAULT_LAW, ["all"])
     assert r["rerun_error"] == r["production_error"]  # the recorded inputs are the replay's, exactly
     gap = abs(r["production_error"] - r["ideal_error"])
     assert gap > 0.001  # the production tier does differ here...

@@ -100,7 +100,7 @@ def play(frames: list[Frame], params: PlausibilityParams | None = None) -> Resul
 @pytest.fixture(scope="module")
 def clean() -> list[Frame]:
     """15 s of the paper scenario's frames (C 0.77), seed 1: the engine starts, locks at 3.2 s."""
-    return simulate(Case("paper", 0.77, 1.0, 1, duration_s=DURATION_S)).frames
+    return simulate(Case("paper", 0.77, 1.0, 1, duration_s=DURATION_S), ideal=False).frames
 
 
 def alter(

@@ -26,7 +26,7 @@ C_TRUE = 0.77
 
 @pytest.fixture(scope="module")
 def paper_run() -> SimRun:
-    return simulate(Case("paper", C_TRUE, 1.0, seed=3))  # a tuning seed
+    return simulate(Case("paper", C_TRUE, 1.0, seed=3), ideal=False)  # a tuning seed
 
 
 def _replay(config: Config, frames, state: list[float] | None = None) -> RecordingLoop:

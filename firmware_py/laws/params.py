@@ -170,10 +170,13 @@ class FilteredRlsParams:
         residual_time_s: time constant of the residual-power estimate behind the uncertainty, s.
         torque_lead_s: the engine torque T'_e_net is taken this much later than its samples say,
             relative to the speeds (a calibration of the torque report's timing), s.
-        motor_torque_lead_s: the same for the motor torque T_m. A torque commanded every 10 ms
-            that follows its command with a 5 ms lag is, between its samples, ahead of the
-            straight line through them; to first order that is a lead of
-            (T - τ(1 - β))/(1 - β) - T/2 = 1.57 ms (T 10 ms, τ 5 ms, β = e^(-T/τ)), s.
+        motor_torque_lead_s: the same for the motor torque T_m. A torque commanded every T = 10 ms
+            that follows its command with a lag τ is, sampled s after a command instant, late
+            against its own smooth part (the staircase's ripple removed) by
+            L(s) = s + T e^(-s/τ)/(1 - β) - T/2 - τ (β = e^(-T/τ)): 1.57 ms at s = 0, -0.75 ms at
+            s = 5 ms (T 10 ms, τ 5 ms). Where the motor ECU samples in the command period is not
+            on the bus, and over the period L averages to exactly 0, the default (docs/laws.md
+            section 6), s.
         timing_term: estimate the relative delay δ between the motor-speed and the wheel-speed
             samples with C (they come from different ECUs sampling at different instants).
         timing_covers_motor_frame: δ shifts every signal of the motor's frame (the motor torque
@@ -221,7 +224,7 @@ class FilteredRlsParams:
     excitation_time_s: float = 1.0
     residual_time_s: float = 10.0
     torque_lead_s: float = 0.0
-    motor_torque_lead_s: float = 0.0015
+    motor_torque_lead_s: float = 0.0
     timing_term: bool = True
     timing_covers_motor_frame: bool = True
     timing_prior_s: float = 0.005

@@ -123,8 +123,9 @@ class SimRun:
     ideal_snapshots: list[tuple[Any, ...]] = field(default_factory=list)
 
 
-def simulate(case: Case) -> SimRun:
-    """Run the plant for `case`, recording the frames and the ideal snapshots."""
+def simulate(case: Case, ideal: bool = True) -> SimRun:
+    """Run the plant for `case`, recording the frames and the snapshots; the ideal tier's period
+    means too unless `ideal` is False (they take the plant step by step, about twice the time)."""
     import time
 
     start = time.perf_counter()
@@ -145,13 +146,15 @@ def simulate(case: Case) -> SimRun:
     m = Measurement()
     run = SimRun(case, [], [])
     means = PeriodMean()
-    sim.on_step = means.add
+    if ideal:
+        sim.on_step = means.add
 
     def on_tick(s: Any) -> None:
         fill_measurement(s, m)
         now = tuple(getattr(m, n) for n in _NAMES)
         run.snapshots.append(now)
-        run.ideal_snapshots.append(means.take(now))
+        if ideal:
+            run.ideal_snapshots.append(means.take(now))
         run.c_true.append(c_profile.at(s.t_s))
 
     epoch = float(DEFAULT_EPOCH_S)

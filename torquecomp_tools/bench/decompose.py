@@ -18,7 +18,6 @@ motor_torque, input_shaft, wheels. docs/laws.md section 5 reports a decompositio
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import sys
@@ -139,10 +138,10 @@ def parse_swap(text: str) -> tuple[str, ...]:
 
 def decompose(config: Config, case: Case, law: str, swaps: list[str]) -> dict[str, Any]:
     """Final Ĉ - C of the ideal tier, the production replay, its re-run, and each swap set."""
-    run = simulate(case)
+    run = simulate(case, ideal=False)  # no period means: the ideal tier on the instants, as the swaps
     c_end = run.c_true[-1]
     rec = record(config, run, law)
-    ideal = run_ideal(config, dataclasses.replace(run, ideal_snapshots=[]), law).c_hat[-1]
+    ideal = run_ideal(config, run, law).c_hat[-1]
     rows = [{"swap": text, "error": rerun(config, run, law, rec, parse_swap(text)) - c_end} for text in swaps]
     return {
         "bench": "decompose",

@@ -44,7 +44,7 @@ def _case(kind: str, c_true: float, c0: float, seed: int, fixed: int) -> Case:
 
 def _worker(args: tuple[Config, str, Case]) -> dict[str, Any]:
     config, kind, case = args
-    run = simulate(case)
+    run = simulate(case, ideal=False)
     traj = run_production(config, run, DEFAULT_LAW)
     return {
         "set": kind,

@@ -128,7 +128,7 @@ def run_perf(config: Config, duration_s: float = LONG_LOG_S) -> dict[str, Any]:
     step_median, step_p99 = _percentiles(timed.loop.step_ns)
     # The estimator alone, on the paper's scenario (mostly adapting, unlike a drive cycle's EV
     # stretches): frames decoded and timeouts checked untimed, then `Estimator.step` timed.
-    paper = simulate(Case("paper", 0.77, 1.0, 1))
+    paper = simulate(Case("paper", 0.77, 1.0, 1), ideal=False)
     est_comp = build_compensator(config, NullSink())
     codec, est = est_comp.codec, est_comp.estimator
     est_ns: list[int] = []
