@@ -76,3 +76,21 @@ def test_the_ideal_tier_takes_period_means_and_keeps_the_instants_for_the_bound(
         differs += mean != now
     assert differs > 150  # not the instantaneous value...
     assert inside > 150  # ...but, mostly, one between the period's two ends
+
+
+def test_bench_phases_shows_the_aliasing_and_the_period_means_without_it(tmp_path) -> None:
+    import json
+
+    from tests.conftest import run_cli
+
+    path = tmp_path / "phases.json"
+    result = run_cli("bench", "phases", "--json", str(path))
+    assert result.returncode == 0, result.stderr
+    r = json.loads(path.read_text())
+    assert r["bench"] == "phases" and len(r["cases"]) == 3
+    means = r["mean_error"]
+    assert list(means) == [*map(str, range(10)), "mean"]
+    assert r["phase_spread"] > 0.002  # the command ripple, aliased: C moves with the sampling phase
+    assert max(means.values()) - min(means.values()) > 0.006
+    for case in r["cases"]:  # the period means carry none of it: the ideal tier's target holds
+        assert abs(case["errors"]["mean"]) <= 0.002

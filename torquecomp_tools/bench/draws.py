@@ -13,8 +13,6 @@ validation set's range is refused.
 
 from __future__ import annotations
 
-import multiprocessing
-import os
 import statistics
 import sys
 import time
@@ -26,7 +24,7 @@ from firmware_py.laws import DEFAULT_LAW
 
 from .accuracy import PAPER_CASES, VALIDATION_FIRST_SEED, family_figures, num
 from .cases import Case, run_crb_sigma, run_production, simulate
-from .machine import machine_info, save_result
+from .machine import machine_info, map_on_cores, save_result
 
 #: The three ways of drawing (name, which draw follows the seed).
 SETS = ("timing", "noise", "both")
@@ -67,12 +65,7 @@ def run_draws(config: Config, seeds: int, fixed: int, jobs: int | None = None) -
         for c, c0 in PAPER_CASES
     ]
     start = time.perf_counter()
-    jobs = jobs or min(len(work), os.cpu_count() or 1)
-    if jobs == 1:
-        runs = [_worker(w) for w in work]
-    else:
-        with multiprocessing.get_context("fork").Pool(jobs) as pool:
-            runs = pool.map(_worker, work)
+    runs = map_on_cores(_worker, work, jobs)
     sets: dict[str, Any] = {}
     for kind in SETS:
         mine = [r for r in runs if r["set"] == kind]

@@ -1,13 +1,19 @@
-"""What machine a benchmark ran on (for the Results tables), and writing a bench's JSON result."""
+"""What machine a benchmark ran on (for the Results tables), running a bench's work on its cores,
+and writing a bench's JSON result."""
 
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import platform
 import sys
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 def _cpu_model() -> str:
@@ -74,6 +80,16 @@ class CpuSteal:
         if self._start is None or end is None or end[0] <= self._start[0]:
             return None
         return (end[1] - self._start[1]) / (end[0] - self._start[0])
+
+
+def map_on_cores(worker: Callable[[T], R], work: Sequence[T], jobs: int | None = None) -> list[R]:
+    """`worker` over `work` in order, on `jobs` forked processes (default: one per core, at most
+    one per item; 1: in this process)."""
+    jobs = jobs or min(len(work), os.cpu_count() or 1)
+    if jobs == 1:
+        return [worker(w) for w in work]
+    with multiprocessing.get_context("fork").Pool(jobs) as pool:
+        return pool.map(worker, work)
 
 
 def share_text(value: float | None) -> str:

@@ -21,8 +21,6 @@ docs/laws.md section 6 reports the result. Deterministic: the plant draws nothin
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
-import os
 import statistics
 import time
 from array import array
@@ -39,7 +37,7 @@ from vcan_sim.scenarios import ScenarioConfig, build_simulation
 
 from .accuracy import PAPER_CASES, num
 from .cases import Case, PeriodMean, SimRun, run_ideal
-from .machine import machine_info, save_result
+from .machine import machine_info, map_on_cores, save_result
 
 _NAMES = tuple(QUANTITY_UNITS)
 #: The series the bench runs besides the phases.
@@ -106,12 +104,7 @@ def run_phases(config: Config, law: str = DEFAULT_LAW, jobs: int | None = None) 
     """The bench's JSON object: per paper case the errors by series, and per series the mean."""
     work = [(config, Case("paper", c, c0, 1), law) for c, c0 in PAPER_CASES]
     start = time.perf_counter()
-    jobs = jobs or min(len(work), os.cpu_count() or 1)
-    if jobs == 1:
-        cases = [_worker(w) for w in work]
-    else:
-        with multiprocessing.get_context("fork").Pool(jobs) as pool:
-            cases = pool.map(_worker, work)
+    cases = map_on_cores(_worker, work, jobs)
     names = list(cases[0]["errors"])
     means = {n: statistics.fmean(c["errors"][n] for c in cases) for n in names}
     phases = [means[n] for n in names if n != MEAN]
