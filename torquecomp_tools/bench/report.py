@@ -1,6 +1,7 @@
 """`torquecomp bench report`: the README's Results section, rebuilt from the benches' JSON files.
 
 Reads `accuracy.json` (the tuning set), `accuracy-validation.json` (the validation set),
+`phases.json` (the ideal tier by sampling phase),
 `perf.json`, `hil.json` and `hil-flood.json` from the results folder
 (those present), renders their tables with the same functions the benches print with, and
 replaces the text between the README's `<!-- results:begin -->` and `<!-- results:end -->`.
@@ -14,7 +15,7 @@ from typing import Any
 
 from firmware_py.errors import TorquecompError
 
-from . import accuracy, hil, perf
+from . import accuracy, hil, perf, phases
 
 BEGIN = "<!-- results:begin -->"
 END = "<!-- results:end -->"
@@ -65,6 +66,19 @@ def render(results: Path) -> str:
             accuracy.families_table(val),
             "",
             accuracy.verdict_table(val),
+            "",
+        ]
+    ph = _load(results / "phases.json")
+    if ph is not None:
+        parts += [
+            "### The ideal tier by sampling phase",
+            "",
+            f"The plant's signals sampled at each phase of the 10 ms command period, and their period "
+            f"means (the ideal tier above); {ph['wall_s']:.0f} s on {ph['machine']['summary']} "
+            f"(`torquecomp bench phases --json {results}/phases.json`, docs/laws.md section 6). "
+            f"Over the phases: mean {ph['phase_average']:+.4f}, σ {ph['phase_spread']:.4f}.",
+            "",
+            phases.table(ph),
             "",
         ]
     prf = _load(results / "perf.json")
