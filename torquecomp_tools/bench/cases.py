@@ -125,7 +125,7 @@ class SimRun:
 
 def simulate(case: Case, ideal: bool = True) -> SimRun:
     """Run the plant for `case`, recording the frames and the snapshots; the ideal tier's period
-    means too unless `ideal` is False (they take the plant step by step, about twice the time)."""
+    means too unless `ideal` is False (they take the plant step by step, which is slower)."""
     import time
 
     start = time.perf_counter()
