@@ -17,10 +17,11 @@ from firmware_py.estimator import Estimator
 from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.laws.params import EstimatorParams
 from firmware_py.loop import NullSink, replay_frames
-from firmware_py.measurement import Measurement
+from firmware_py.measurement import QUANTITY_UNITS, Measurement
 from firmware_py.states import EstState
 from firmware_py.vehicle import VehicleParams
 from firmware_py.wiring import build_compensator, with_estimator_overrides
+from torquecomp_tools.bench.cases import PeriodMean
 from vcan_sim.candump import DEFAULT_EPOCH_S
 from vcan_sim.frames import build_packers, load_database
 from vcan_sim.ideal import fill_measurement
@@ -29,17 +30,24 @@ from vcan_sim.scenarios import ScenarioConfig, build_simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
 
 PAPER_CASES = ((0.77, 1.0), (1.0, 0.77), (1.2, 1.0))
+QUANTITIES = tuple(QUANTITY_UNITS)
 
 
 def ideal_run(scenario: str, c_true: float, c0: float) -> dict[str, Estimator]:
-    """Both laws side by side on the plant's true signals every 10 ms."""
+    """Both laws side by side on each 10 ms period's mean of the plant's true signals (the ideal
+    tier of `bench accuracy`: a sample at one instant of the motor-torque command period aliases
+    the commands' ripple, by -0.004 to +0.006 in these cases; docs/laws.md section 6)."""
     sim = build_simulation(ScenarioConfig(scenario, c_true=CProfile(c_true, c_true, 60.0)))
     laws = (DEFAULT_LAW, PAPER_LAW)
     ests = {law: Estimator(VehicleParams(), EstimatorParams(law=law, c0=c0)) for law in laws}
+    means = PeriodMean()
+    sim.on_step = means.add
     m = Measurement()
     for k in range(6000):
         sim.advance_to((k + 1) * 0.01)
         fill_measurement(sim, m)
+        for name, value in zip(QUANTITIES, means.take(tuple(getattr(m, n) for n in QUANTITIES)), strict=True):
+            setattr(m, name, value)
         for est in ests.values():
             c_before = est.c_hat
             est.step(m, 0.01, True, True, True)

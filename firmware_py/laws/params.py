@@ -197,7 +197,9 @@ class FilteredRlsParams:
         gearset_inertia_kg_m2: gear-train inertia at the gearbox output, J_g, kg·m² (adds
             J_g/i_t² to the motor side).
         clutch_side_engine_inertia_kg_m2: part of J_e that turns at motor speed when locked (disc
-            and damper secondary), kg·m².
+            and damper secondary; 0.03 of the reference vehicle's 0.15), kg·m². 0 books all of
+            J_e on the engine speed, as the paper does: that biases the paper cases by -0.003
+            (docs/laws.md section 6).
         outlier_sigma: once converged, a sample whose residual (with the current Ĉ, δ and the
             stretch's transients) exceeds this many of its predicted standard deviations (the
             residual power's and Ĉ's uncertainty through the regressor) is refused; 0: no test.
@@ -236,7 +238,7 @@ class FilteredRlsParams:
     use_all_wheels: bool = False
     mesh_efficiencies: tuple[float, ...] = (0.98, 0.98, 0.98, 0.98, 0.99, 0.98)
     gearset_inertia_kg_m2: float = 0.02
-    clutch_side_engine_inertia_kg_m2: float = 0.0
+    clutch_side_engine_inertia_kg_m2: float = 0.03
     outlier_sigma: float = 5.0
     outlier_limit: int = 10
     outlier_hold_s: float = 2.0
