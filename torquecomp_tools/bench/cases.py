@@ -66,12 +66,9 @@ class PeriodMean:
 
     def add(self, sim: Simulation) -> None:
         """Add the simulation's state after a plant step (`Simulation.on_step`)."""
-        fill_measurement(sim, self._m)
         m = self._m
-        sums = self._sums
-        for i, j in enumerate(_CONTINUOUS):
-            sums[i] += getattr(m, _NAMES[j])
-        self._count += 1
+        fill_measurement(sim, m)
+        self.add_row(tuple(getattr(m, n) for n in _NAMES))
 
     def take(self, now: tuple[Any, ...]) -> tuple[Any, ...]:
         """`now` (a snapshot, `_NAMES` order) with its continuous quantities replaced by their means
@@ -123,19 +120,24 @@ class SimRun:
     ideal_snapshots: list[tuple[Any, ...]] = field(default_factory=list)
 
 
+def build_case(case: Case) -> tuple[Simulation, CProfile, float]:
+    """The simulation of `case` (scenario, grade, payload, C's profile), the profile and the run's
+    length, s."""
+    scenario = ScenarioConfig(case.scenario, case.duration_s, None, GradeProfile(case.grade), case.payload_kg)
+    total = scenario.run_duration_s()
+    c_end = case.c_true if case.c_end is None else case.c_end
+    c_profile = CProfile(case.c_true, c_end, total)
+    sim = build_simulation(dataclasses.replace(scenario, duration_s=total, c_true=c_profile))
+    return sim, c_profile, total
+
+
 def simulate(case: Case, ideal: bool = True) -> SimRun:
     """Run the plant for `case`, recording the frames and the snapshots; the ideal tier's period
     means too unless `ideal` is False (they take the plant step by step, which is slower)."""
     import time
 
     start = time.perf_counter()
-    duration = case.duration_s
-    scenario = ScenarioConfig(case.scenario, duration, None, GradeProfile(case.grade), case.payload_kg)
-    total = scenario.run_duration_s()
-    c_end = case.c_true if case.c_end is None else case.c_end
-    c_profile = CProfile(case.c_true, c_end, total)
-    scenario = dataclasses.replace(scenario, duration_s=total, c_true=c_profile)
-    sim = build_simulation(scenario)
+    sim, c_profile, total = build_case(case)
     behaviour = EcuBehaviour(
         seed=case.seed,
         timing_seed=case.timing_seed,

@@ -20,7 +20,6 @@ docs/laws.md section 6 reports the result. Deterministic: the plant draws nothin
 
 from __future__ import annotations
 
-import dataclasses
 import statistics
 import time
 from array import array
@@ -32,11 +31,9 @@ from firmware_py.config import Config
 from firmware_py.laws import DEFAULT_LAW
 from firmware_py.measurement import QUANTITY_UNITS, Measurement
 from vcan_sim.ideal import fill_measurement
-from vcan_sim.profiles import CProfile, GradeProfile
-from vcan_sim.scenarios import ScenarioConfig, build_simulation
 
 from .accuracy import PAPER_CASES, num
-from .cases import Case, PeriodMean, SimRun, run_ideal
+from .cases import Case, PeriodMean, SimRun, build_case, run_ideal
 from .machine import machine_info, map_on_cores, save_result
 
 _NAMES = tuple(QUANTITY_UNITS)
@@ -50,11 +47,7 @@ def plant_rows(case: Case) -> tuple[list[Row], int]:
     """Run the plant for `case` and keep every plant step's true signals (`fill_measurement`, in
     `QUANTITY_UNITS` order): row k holds the state after step k + 1. Also returns the control
     period in plant steps."""
-    scenario = ScenarioConfig(case.scenario, case.duration_s, None, GradeProfile(case.grade), case.payload_kg)
-    total = scenario.run_duration_s()
-    c_end = case.c_true if case.c_end is None else case.c_end
-    scenario = dataclasses.replace(scenario, duration_s=total, c_true=CProfile(case.c_true, c_end, total))
-    sim = build_simulation(scenario)
+    sim, _, total = build_case(case)
     m = Measurement()
     rows: list[Row] = []
     for _ in range(round(total / sim.dt_s)):
