@@ -59,6 +59,8 @@ DB = load_database()
         ["--grade-percent", "5:1,2:3", "--log", "x.log"],
         ["--payload-kg", "-10", "--log", "x.log"],
         ["--gearbox-efficiency", "1.2", "--log", "x.log"],
+        ["--clock-skew-ppm", "-5", "--log", "x.log"],
+        ["--clock-skew-ppm", "nan", "--log", "x.log"],
         ["--interface", "pcan"],
         ["--bogus"],
         [],
@@ -100,6 +102,17 @@ def test_offline_run_writes_log_and_truth_and_prints_speed(
     assert rows[0].split(",") == list(TRUTH_COLUMNS)
     assert len(rows) == 1 + 300
     assert [float(r.split(",")[0]) for r in rows[1:4]] == [0.0, 0.01, 0.02]
+
+
+def test_clock_skew_option_plays_a_skewed_log(tmp_path: Path) -> None:
+    """`--clock-skew-ppm` reaches the ECUs: the same seed gives another log, the frame count stays."""
+    logs = []
+    for ppm in ("0", "3000"):
+        log = tmp_path / f"skew{ppm}.log"
+        assert main(["--duration", "3", "--seed", "2", "--clock-skew-ppm", ppm, "--log", str(log)]) == 0
+        logs.append(log.read_text().splitlines())
+    assert logs[0] != logs[1]
+    assert abs(len(logs[0]) - len(logs[1])) <= 6  # a skew of 0.3 % moves a frame or so per message
 
 
 def test_channel_and_epoch_options(tmp_path: Path) -> None:

@@ -259,3 +259,49 @@ def test_a_noise_stream_per_message_keeps_the_noise_when_the_timing_changes() ->
     assert own == abs_1(EcuBehaviour(seed=5, timing_seed=9, noise_per_message=True))
     assert abs_1(EcuBehaviour(seed=5)) != abs_1(EcuBehaviour(seed=5, timing_seed=9))
     assert own != abs_1(EcuBehaviour(seed=5, noise_seed=9, noise_per_message=True))
+
+
+def _skewed(seed: int, ppm: float, seconds: float) -> tuple[FrameStream, list[tuple[int, int, bytes]]]:
+    sim = build_simulation(ScenarioConfig("paper", duration_s=seconds))
+    stream = FrameStream(sim, PACKERS, EcuBehaviour(seed=seed, jitter_s=0.0, clock_skew_ppm=ppm))
+    return stream, list(stream.frames(seconds))
+
+
+def test_a_skewed_clock_slips_its_ecus_phase_and_the_hcu_keeps_the_plants_time() -> None:
+    """Every ECU but the HCU draws a skew within ±ppm; its frames' mean period is its cycle
+    × (1 + skew), each gap a whole number of plant steps (9, 10 or 11 ms here), while the HCU's
+    frames stay exactly on the plant's 10 ms."""
+    seconds, ppm = 30.0, 2000.0
+    stream, frames = _skewed(4, ppm, seconds)
+    skews = stream.ecu_skew
+    assert skews["HCU"] == 0.0
+    assert all(0.0 < abs(v) <= ppm * 1e-6 for e, v in skews.items() if e != "HCU")
+    assert len(set(skews.values())) == len(skews)  # one draw per ECU
+    times: dict[int, list[int]] = defaultdict(list)
+    for t_us, cid, _ in frames:
+        times[cid].append(t_us)
+    for name, packer in PACKERS.items():
+        skew = skews[packer.senders[0]]
+        ts = times[packer.frame_id]
+        gaps = {b - a for a, b in itertools.pairwise(ts)}
+        cycle_us = round(packer.cycle_time_s * 1e6)
+        mean = (ts[-1] - ts[0]) / (len(ts) - 1)
+        assert mean == pytest.approx(cycle_us * (1.0 + skew), abs=0.5e3 / (len(ts) - 1) + 1e-9), name
+        if skew == 0.0:
+            assert gaps == {cycle_us}, name
+        else:
+            assert gaps <= {cycle_us - 1000, cycle_us, cycle_us + 1000} and len(gaps) > 1, name
+    assert _skewed(4, ppm, 2.0)[1] == _skewed(4, ppm, 2.0)[1]  # deterministic
+
+
+def test_no_skew_is_the_default_and_a_bad_skew_is_refused() -> None:
+    assert _skewed(4, 0.0, 2.0)[1] == _log_frames(4, 2.0)
+    sim = build_simulation(ScenarioConfig("paper", duration_s=1.0))
+    for bad in (-1.0, float("nan"), 1e5):
+        with pytest.raises(ValueError, match="clock_skew_ppm"):
+            FrameStream(sim, PACKERS, EcuBehaviour(seed=1, clock_skew_ppm=bad))
+
+
+def _log_frames(seed: int, seconds: float) -> list[tuple[int, int, bytes]]:
+    sim = build_simulation(ScenarioConfig("paper", duration_s=seconds))
+    return list(FrameStream(sim, PACKERS, EcuBehaviour(seed=seed, jitter_s=0.0)).frames(seconds))

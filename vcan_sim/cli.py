@@ -123,6 +123,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="MS",
         help="every ECU samples at this phase of its cycle: one burst of frames (default: a phase per ECU)",
     )
+    p.add_argument(
+        "--clock-skew-ppm",
+        type=float,
+        default=0.0,
+        metavar="PPM",
+        help="each ECU but the HCU on a clock of its own, skewed by up to ±PPM (drawn from the seed):"
+        " its phase slips against the supervisor's commands (default 0: one clock, fixed phases)",
+    )
     p.add_argument("--grade-percent", default="0", metavar="G|T:G,...", help="road grade, percent")
     p.add_argument("--payload-kg", type=float, default=0.0, metavar="KG", help="payload added to 1900 kg")
     p.add_argument(
@@ -165,6 +173,8 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
         _fail("--jitter-ms must lie in [0, 5]")
     if args.burst_ms is not None and not (math.isfinite(args.burst_ms) and 0.0 <= args.burst_ms < 1000.0):
         _fail("--burst-ms must lie in [0, 1000)")
+    if not (math.isfinite(args.clock_skew_ppm) and 0.0 <= args.clock_skew_ppm <= 1e4):
+        _fail("--clock-skew-ppm must lie in [0, 10000]")
     if not (math.isfinite(args.payload_kg) and 0.0 <= args.payload_kg <= 1000.0):
         _fail("--payload-kg must lie in [0, 1000]")
     eta = args.gearbox_efficiency
@@ -196,7 +206,16 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
     scenario = ScenarioConfig(args.scenario, duration, c_profile, grade, args.payload_kg, eta)
     burst = None if args.burst_ms is None else args.burst_ms / 1000.0
     start = 1 if args.freshness_start is None else args.freshness_start
-    bus = EcuBehaviour(args.seed, args.noise, args.jitter_ms / 1000.0, faults, burst, key, start)
+    bus = EcuBehaviour(
+        args.seed,
+        args.noise,
+        args.jitter_ms / 1000.0,
+        faults,
+        burst,
+        key,
+        start,
+        clock_skew_ppm=args.clock_skew_ppm,
+    )
     return scenario, bus, duration
 
 

@@ -2,10 +2,15 @@
 
 Timing. Every ECU (the DBC's sender node) samples its frames every cycle time (GenMsgCycleTime) at
 a fixed phase, a whole number of plant steps drawn once from the seed, so a frame's values are the
-plant's state at that step. It reaches the bus a fixed latency later (drawn once per ECU from
-[jitter, jitter + 0.5 ms]), its second and further frames 0.13 ms after the previous one, and each
-timestamp carries a uniform jitter of ±`jitter_s`. Timestamps are integer microseconds from the
-start of the run, never earlier than the sample they carry.
+plant's state at that step. With `clock_skew_ppm`, every ECU but the HCU (whose clock runs the
+supervisor, and so is the plant's time) runs on a clock of its own, skewed by a fraction drawn
+once per seed: its k-th sample is at the plant step nearest phase + k × cycle × (1 + skew), so
+its phase against the supervisor's commands slips through a whole cycle every cycle/|skew|
+(200 s at 50 ppm and 10 ms), as real ECUs' crystals make it do. A frame reaches the bus a fixed
+latency later (drawn once per ECU from [jitter, jitter + 0.5 ms]), its second and further frames
+0.13 ms after the previous one, and each timestamp carries a uniform jitter of ±`jitter_s`.
+Timestamps are integer microseconds from the start of the run, never earlier than the sample they
+carry.
 
 Values. Physical values (DBC units) with optional Gaussian sensor noise of `noise` × half an LSB
 (σ) on speeds and torques, quantised by the DBC encoding. Speeds at standstill and the engine's
@@ -90,6 +95,10 @@ class EcuBehaviour:
             (the default, what every result so far used) the noise goes to the frames in emission
             order, so another timing also reorders the noise: with a stream per message, a timing
             drawn apart leaves the noise realisation as it was.
+        clock_skew_ppm: bound of each ECU's clock skew against the HCU's, ppm: each ECU other than
+            `REFERENCE_ECU` draws its skew uniformly from ±this, once (from a stream of its own,
+            so the other draws stay as they were). 0 (the default): every ECU on the plant's
+            clock, its phase fixed for the whole run.
     """
 
     seed: int = 0
@@ -102,6 +111,11 @@ class EcuBehaviour:
     timing_seed: int | None = None
     noise_seed: int | None = None
     noise_per_message: bool = False
+    clock_skew_ppm: float = 0.0
+
+
+#: The ECU whose clock is the plant's time: the HCU runs the supervisor that commands the torques.
+REFERENCE_ECU = "HCU"
 
 
 def _rng(seed: int, purpose: str) -> random.Random:
@@ -123,8 +137,10 @@ class _Slot:
         "packer",
         "period_steps",
         "phase_steps",
+        "sample_k",
         "sign",
         "silent",
+        "skew",
         "skip",
         "stuck",
         "values",
@@ -135,6 +151,8 @@ class _Slot:
         self.builder = builder
         self.period_steps = 0
         self.phase_steps = 0
+        self.skew = 0.0  # the sender's clock skew (fraction, + runs slow: longer periods)
+        self.sample_k = 0  # the next sample's index on the sender's clock
         self.latency_s = 0.0
         self.counter = -1
         self.drop: list[Fault] = []
@@ -221,6 +239,18 @@ class FrameStream:
                 slot.phase_steps = phase
                 slot.latency_s = latency + k * SECOND_FRAME_GAP_S
             self.ecu_phase_s[ecu] = phase * dt + latency
+        #: Each ECU's clock skew against the HCU's (fraction; `EcuBehaviour.clock_skew_ppm`).
+        self.ecu_skew: dict[str, float] = {}
+        if config.clock_skew_ppm:
+            if not (math.isfinite(config.clock_skew_ppm) and 0.0 < config.clock_skew_ppm <= 1e4):
+                raise ValueError("clock_skew_ppm: must lie in [0, 10000]")
+            clocks = _rng(config.seed if config.timing_seed is None else config.timing_seed, "clock")
+            for ecu in sorted(by_ecu):
+                skew = clocks.uniform(-1.0, 1.0) * config.clock_skew_ppm * 1e-6
+                skew = 0.0 if ecu == REFERENCE_ECU else skew
+                self.ecu_skew[ecu] = skew
+                for slot in by_ecu[ecu]:
+                    slot.skew = skew
         self._jitter = timing
         self._drop_rng = _rng(config.seed, "drop")
         self._flood_rng = _rng(config.seed, "flood")
@@ -473,15 +503,10 @@ class FrameStream:
         ctrl = sim.steps_per_control
         if on_tick is not None:
             hyper = hyper * ctrl // math.gcd(hyper, ctrl)
-        events: dict[int, list[_Slot]] = {}
         for s in slots:
-            for off in range(s.phase_steps % s.period_steps, hyper, s.period_steps):
-                events.setdefault(off, []).append(s)
-        if on_tick is not None:
-            for off in range(0, hyper, ctrl):
-                events.setdefault(off, [])
-        schedule = sorted(events.items())
-        ticks = {off for off in events if off % ctrl == 0} if on_tick is not None else set()
+            s.sample_k = 0
+        skewed = any(s.skew for s in slots)
+        fixed = None if skewed else _block_schedule(slots, 0, hyper, ctrl, on_tick is not None)
         heap = self._heap
         heappush = heapq.heappush
         rand = self._jitter.random
@@ -494,6 +519,9 @@ class FrameStream:
         while base < total:
             if self.floods:
                 self._flood(base * dt, hyper * dt)
+            schedule = (
+                fixed if fixed is not None else _block_schedule(slots, base, hyper, ctrl, on_tick is not None)
+            )
             for off, due in schedule:
                 step = base + off
                 if step >= total:
@@ -504,7 +532,7 @@ class FrameStream:
                     t_us, _, cid, data = heapq.heappop(heap)
                     self.frames_sent += 1
                     yield t_us, cid, data
-                if off in ticks and on_tick is not None:
+                if on_tick is not None and off % ctrl == 0:
                     on_tick(sim)
                 t_s = step * dt
                 for slot in due:
@@ -527,3 +555,28 @@ class FrameStream:
             t_us, _, cid, data = heapq.heappop(heap)
             self.frames_sent += 1
             yield t_us, cid, data
+
+
+def _block_schedule(
+    slots: list[_Slot], base: int, hyper: int, ctrl: int, ticks: bool
+) -> list[tuple[int, list[_Slot]]]:
+    """The plant steps of `base` … `base + hyper` at which something happens, as offsets from
+    `base` in order, each with the slots that sample there (and, with `ticks`, every control
+    instant, with or without a sample). A slot's k-th sample is at its phase plus k cycles of its
+    own clock, rounded to a step; on an unskewed clock that is the same offsets in every block."""
+    end = base + hyper
+    events: dict[int, list[_Slot]] = {}
+    for s in slots:
+        first = s.phase_steps % s.period_steps
+        period = s.period_steps * (1.0 + s.skew)
+        while True:
+            step = first + round(s.sample_k * period) if s.skew else first + s.sample_k * s.period_steps
+            if step >= end:
+                break
+            if step >= base:
+                events.setdefault(step - base, []).append(s)
+            s.sample_k += 1
+    if ticks:
+        for off in range(0, hyper, ctrl):
+            events.setdefault(off, [])
+    return sorted(events.items())
