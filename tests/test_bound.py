@@ -13,10 +13,12 @@ from torquecomp_tools.bench.accuracy import (
     TUNING_PAPER_SEEDS,
     VALIDATION_FIRST_SEED,
     cases_for,
+    chance_within,
     families,
     family_figures,
+    verdict,
 )
-from torquecomp_tools.bench.bound import SensorNoise, crb_sigma
+from torquecomp_tools.bench.bound import SensorNoise, crb_sigma, tracking_bound
 
 DT_S = 0.01
 
@@ -122,6 +124,16 @@ def test_the_validation_set_is_large_and_disjoint_from_the_tuning_set() -> None:
     assert min(c.seed for c in validation) >= VALIDATION_FIRST_SEED > max(c.seed for c in tuning)
     for label in ("wltc", "udds+300kg", "us06+grade", "hwfet+2%", "wltc-ageing"):
         assert len({c.seed for c in validation if c.name == label}) >= 3
+    assert {c.clock_skew_ppm for c in tuning + validation} == {0.0}  # one clock unless asked
+    assert {c.clock_skew_ppm for c in cases_for(quick=True, clock_skew_ppm=80.0)} == {80.0}
+
+
+def test_bench_accuracy_refuses_a_bad_clock_skew(capsys: pytest.CaptureFixture[str]) -> None:
+    from firmware_py.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["bench", "accuracy", "--clock-skew-ppm", "-3"])
+    assert info.value.code == 2 and "must lie in [0, 10000]" in capsys.readouterr().err
 
 
 def test_bench_draws_holds_one_draw_and_stays_on_tuning_seeds(shipped_config) -> None:
@@ -146,3 +158,102 @@ def test_bench_draws_table_shows_a_missing_figure_as_a_dash() -> None:
     f = {"runs": 3, "bias": -0.001, "sigma": 0.005, "crb_sigma": None, "efficiency": None}
     result = {"fixed_seed": 1, "sets": {"noise": {**f, "per_seed_mean_sigma": None}}}
     assert table(result).splitlines()[-1] == "| noise | timing 1 | 3 | -0.0010 | 0.0050 | - | - | - |"
+
+
+def test_the_tracking_bound_of_a_steady_information_rate_is_the_closed_form() -> None:
+    """Information at a steady rate I (1/s) for T seconds. A line fitted to it (offset and slope
+    unknown) has σ²(T) = 4/(I T) at its end. A random walk of intensity q reaches the
+    steady state of the continuous Kalman filter, P = √(q/I), and lags a ramp of rate r by
+    r/√(q I) (Ĉ below a rising C)."""
+    rate_per_s, seconds, q, ramp = 400.0, 600.0, 1e-6, 1e-4
+    n = int(seconds / DT_S)
+    t = [(k + 1) * DT_S for k in range(n)]
+    info = [rate_per_s * DT_S] * n
+    flat = tracking_bound(info, t, [0.9] * n, q, 1.0, 100.0)
+    assert flat.drift_sigma_final == pytest.approx(math.sqrt(4.0 / (rate_per_s * seconds)), rel=0.01)
+    assert flat.drift_sigma_max > flat.drift_sigma_final  # less data at 100 s than at the end
+    assert flat.walk_sigma_final == pytest.approx(math.sqrt(math.sqrt(q / rate_per_s)), rel=0.01)
+    assert flat.walk_lag_final == 0.0  # a constant C: nothing to lag behind
+    rising = tracking_bound(info, t, [0.8 + ramp * x for x in t], q, 1.0, 100.0)
+    assert rising.walk_lag_final == pytest.approx(-ramp / math.sqrt(q * rate_per_s), rel=0.01)
+    assert rising.walk_sigma_final == flat.walk_sigma_final  # the lag leaves the variance alone
+    assert rising.drift_sigma_final == flat.drift_sigma_final  # a line follows a ramp exactly
+    assert rising.walk_rms_after_settle > flat.walk_rms_after_settle
+
+
+def test_the_tracking_bound_without_information_holds_the_prior() -> None:
+    n = 1000
+    t = [(k + 1) * DT_S for k in range(n)]
+    none = tracking_bound([0.0] * n, t, [1.0] * n, 1e-6, 0.05, 0.0)
+    assert none.walk_sigma_final == 0.05  # the ceiling: no wind-up
+    assert math.isinf(none.drift_sigma_max) and math.isinf(none.drift_sigma_final)
+    with pytest.raises(ValueError, match="one value per step"):
+        tracking_bound([0.0], t, [1.0] * n, 1e-6, 0.05, 0.0)
+
+
+def _verdict_row(law: str, tier: str, case: str, error: float, **extra: float | None) -> dict[str, object]:
+    scenario = "paper" if case == "paper" else "wltc"
+    return {
+        "law": law,
+        "tier": tier,
+        "scenario": scenario,
+        "case": case,
+        "error": error,
+        "abs_error": abs(error),
+        "crb_sigma": 0.005,
+        **extra,
+    }
+
+
+def _verdict(ageing_error: float) -> dict[str, object]:
+    rows = []
+    for law in ("paper", "filtered_rls"):
+        rows += [
+            _verdict_row(law, "ideal", "paper", 0.001),
+            _verdict_row(law, "production", "paper", 0.004, crb_sigma_locked=0.003),
+            _verdict_row(law, "production", "paper", -0.003, crb_sigma_locked=0.004),
+            _verdict_row(
+                law,
+                "ideal",
+                "wltc-ageing",
+                0.01,
+                max_error_after_settle=0.01,
+                max_drift_while_held_after_settle=0.013,
+            ),
+            _verdict_row(
+                law,
+                "production",
+                "wltc-ageing",
+                ageing_error,
+                max_error_after_settle=ageing_error,
+                drift_bound_sigma_max=0.02,
+                walk_bound_rms_after_300s=0.025,
+            ),
+            _verdict_row(
+                law,
+                "production",
+                "wltc",
+                0.008,
+                walk_bound_sigma_final=0.01,
+                crb_sigma=0.0045,
+                crb_sigma_locked=0.002,
+            ),
+        ]
+    return verdict(rows)["filtered_rls"]
+
+
+def test_the_ageing_target_counts_the_drift_while_held_and_the_bounds_say_their_odds() -> None:
+    """Ageing within 0.01 plus the drift-while-held floor; beside it the tracking bound's
+    largest σ and the chance that a Gaussian error of that σ stays within the target."""
+    within = _verdict(0.022)
+    assert within["ageing_after_300s_target"] == pytest.approx(0.023)
+    assert within["met"]["ageing_after_300s_max"] is True
+    assert _verdict(0.024)["met"]["ageing_after_300s_max"] is False
+    assert within["ageing_bound_drift_sigma_max"] == 0.02
+    assert within["ageing_bound_chance"] == pytest.approx(math.erf(0.023 / (0.02 * math.sqrt(2.0))))
+    assert within["drive_cycle_bound_walk_sigma"] == 0.01
+    assert within["drive_cycle_bound_chance"] == pytest.approx(0.6827, abs=1e-4)  # ±1σ
+    assert within["drive_cycle_bound_crb_sigma"] == 0.0045
+    assert within["drive_cycle_bound_crb_sigma_locked"] == 0.002
+    assert within["production_paper_crb_sigma_locked"] == pytest.approx(math.sqrt((0.003**2 + 0.004**2) / 2))
+    assert chance_within(0.01, None) is None

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import math
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,14 @@ def add_parser(sub: Any) -> None:
         action="store_true",
         help="the validation set (seeds from 200001, never used while designing: 216 paper runs, "
         "3 seeds per drive cycle and ageing) instead of the tuning set",
+    )
+    p.add_argument(
+        "--clock-skew-ppm",
+        type=_skew_ppm,
+        default=0.0,
+        metavar="PPM",
+        help="the ECUs' clocks skewed by up to ±PPM against the HCU's (vcan-sim --clock-skew-ppm; "
+        "default 0: one clock, the phases fixed)",
     )
     p.set_defaults(func=_accuracy)
 
@@ -171,10 +180,21 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_report)
 
 
+def _skew_ppm(text: str) -> float:
+    """`--clock-skew-ppm`: a number of ppm in [0, 10000]."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and 0.0 <= value <= 1e4):
+        raise argparse.ArgumentTypeError(f"must lie in [0, 10000], not {text}")
+    return value
+
+
 def _accuracy(args: argparse.Namespace) -> int:
     from .accuracy import main
 
-    return main(config_from(args), args.json, args.quick, args.jobs, args.validation)
+    return main(config_from(args), args.json, args.quick, args.jobs, args.validation, args.clock_skew_ppm)
 
 
 def _draws(args: argparse.Namespace) -> int:

@@ -8,6 +8,7 @@ serves both tiers and both laws; simulations run in parallel, one per core.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import multiprocessing
 import os
@@ -20,7 +21,8 @@ from firmware_py.config import Config
 from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.progress import Progress
 
-from .cases import Case, metrics, run_crb_sigma, run_ideal, run_production, simulate
+from .bound import TrackingBound, crb_from_information
+from .cases import Case, metrics, run_ideal, run_information, run_production, run_tracking_bound, simulate
 from .machine import machine_info, save_result
 
 LAWS = (PAPER_LAW, DEFAULT_LAW)
@@ -64,9 +66,9 @@ def _cycle_cases(seed: int) -> list[Case]:
     ]
 
 
-def cases_for(quick: bool, validation: bool = False) -> list[Case]:
+def cases_for(quick: bool, validation: bool = False, clock_skew_ppm: float = 0.0) -> list[Case]:
     """The case list: the tuning set, or with `validation` the validation set; `quick` keeps one
-    seed of the paper cases (for tests).
+    seed of the paper cases (for tests); the ECUs' clocks skewed by up to `clock_skew_ppm`.
 
     Twelve tuning seeds per paper case: the production tier's spread (σ ≈ 0.007) makes the median
     of nine runs move by ±0.003 between builds whose 36-run statistics agree."""
@@ -75,11 +77,10 @@ def cases_for(quick: bool, validation: bool = False) -> list[Case]:
     if quick:
         paper_seeds = paper_seeds[:1]
     cases = [Case("paper", c, c0, seed) for c, c0 in PAPER_CASES for seed in paper_seeds]
-    if quick:
-        return cases
-    for seed in cycle_seeds:
-        cases += _cycle_cases(seed)
-    return cases
+    if not quick:
+        for seed in cycle_seeds:
+            cases += _cycle_cases(seed)
+    return [dataclasses.replace(c, clock_skew_ppm=clock_skew_ppm) for c in cases]
 
 
 def evaluate(config: Config, case: Case) -> list[dict[str, Any]]:
@@ -108,9 +109,39 @@ def evaluate(config: Config, case: Case) -> list[dict[str, Any]]:
             }
             row.update(metrics(traj))
             row["error"] = row["c_final"] - row["c_true"]
-            row["crb_sigma"] = run_crb_sigma(config, run, traj) if tier == "production" else None
+            row["crb_sigma"] = None
+            if tier == "production":
+                info = run_information(config, run, traj)
+                row["crb_sigma"] = crb_from_information(info)
+                row["crb_sigma_locked"] = crb_from_information(
+                    run_information(config, run, traj, locked=True)
+                )
+                if case.scenario != "paper":
+                    row.update(_tracking_figures(run_tracking_bound(config, traj, info)))
             rows.append(row)
     return rows
+
+
+def _tracking_figures(bound: TrackingBound) -> dict[str, float | None]:
+    """A run's `TrackingBound` as JSON figures (None for an infinite σ: no information)."""
+
+    def finite(x: float) -> float | None:
+        return x if math.isfinite(x) else None
+
+    return {
+        "drift_bound_sigma_max": finite(bound.drift_sigma_max),
+        "drift_bound_sigma_final": finite(bound.drift_sigma_final),
+        "walk_bound_lag_final": finite(bound.walk_lag_final),
+        "walk_bound_sigma_final": finite(bound.walk_sigma_final),
+        "walk_bound_rms_after_300s": finite(bound.walk_rms_after_settle),
+    }
+
+
+def chance_within(limit: float, sigma: float | None) -> float | None:
+    """P(|e| ≤ `limit`) for a Gaussian error e of standard deviation `sigma` (None: unknown)."""
+    if sigma is None or not sigma > 0.0:
+        return None
+    return math.erf(limit / (sigma * math.sqrt(2.0)))
 
 
 def _worker(args: tuple[Config, Case]) -> list[dict[str, Any]]:
@@ -118,10 +149,14 @@ def _worker(args: tuple[Config, Case]) -> list[dict[str, Any]]:
 
 
 def run_accuracy(
-    config: Config, quick: bool = False, jobs: int | None = None, validation: bool = False
+    config: Config,
+    quick: bool = False,
+    jobs: int | None = None,
+    validation: bool = False,
+    clock_skew_ppm: float = 0.0,
 ) -> dict[str, Any]:
     """Every case of the tuning (or validation) set, in parallel; the JSON object of the bench."""
-    cases = cases_for(quick, validation)
+    cases = cases_for(quick, validation, clock_skew_ppm)
     jobs = jobs or min(len(cases), os.cpu_count() or 1)
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
@@ -147,6 +182,7 @@ def run_accuracy(
     return {
         "bench": "accuracy",
         "set": "validation" if validation else "tuning",
+        "clock_skew_ppm": clock_skew_ppm,
         "seeds": sorted({c.seed for c in cases}),
         "cases": rows,
         "targets": TARGETS,
@@ -215,11 +251,59 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "ageing_drift_while_held_max": max(held) if held else None,
         }
         if law == DEFAULT_LAW:
+            figures.update(_bound_figures(rows, figures["ageing_drift_while_held_max"]))
+            limits = {k: _limit(k, figures) for k in TARGETS}
             figures["met"] = {
-                k: (v is not None and v <= TARGETS[k]) for k, v in figures.items() if k in TARGETS
+                k: (v is not None and v <= limits[k]) for k, v in figures.items() if k in TARGETS
             }
         out[law] = figures
     return out
+
+
+def _limit(key: str, figures: dict[str, Any]) -> float:
+    """The value figure `key` must not exceed: its target, for ageing plus the drift-while-held
+    floor (what C drifted while no law could see it)."""
+    if key == "ageing_after_300s_max":
+        return float(figures.get("ageing_after_300s_target") or TARGETS[key])
+    return TARGETS[key]
+
+
+def _bound_figures(rows: list[dict[str, Any]], held_floor: float | None) -> dict[str, Any]:
+    """The bounds behind the targets, from the default law's production runs: the tracking bounds
+    (`bound.TrackingBound`) of the drive cycles and ageing (how large the best causal estimator's
+    σ gets, and the chance that even it meets the target there), and the constant-C bound on
+    every locked step, the lock transients included (docs/laws.md section 7)."""
+    mine = [
+        r for r in rows if r["law"] == DEFAULT_LAW and r["tier"] == "production" and r["scenario"] != "paper"
+    ]
+    ageing = [r for r in mine if r["case"].endswith("ageing")]
+    cycles = [r for r in mine if not r["case"].endswith("ageing")]
+
+    def worst(group: list[dict[str, Any]], key: str) -> float | None:
+        values = [r[key] for r in group if r.get(key) is not None]
+        return max(values) if values else None
+
+    def rms(group: list[dict[str, Any]], key: str) -> float | None:
+        values = [r[key] for r in group if r.get(key) is not None]
+        return math.sqrt(statistics.fmean(x * x for x in values)) if values else None
+
+    paper = [
+        r for r in rows if r["law"] == DEFAULT_LAW and r["tier"] == "production" and r["scenario"] == "paper"
+    ]
+    target = TARGETS["ageing_after_300s_max"] + (held_floor or 0.0)
+    drift = worst(ageing, "drift_bound_sigma_max")
+    walk = worst(cycles, "walk_bound_sigma_final")
+    return {
+        "ageing_after_300s_target": target,
+        "ageing_bound_drift_sigma_max": drift,
+        "ageing_bound_chance": chance_within(target, drift),
+        "ageing_bound_walk_rms": worst(ageing, "walk_bound_rms_after_300s"),
+        "drive_cycle_bound_crb_sigma": worst(cycles, "crb_sigma"),
+        "drive_cycle_bound_walk_sigma": walk,
+        "drive_cycle_bound_chance": chance_within(TARGETS["drive_cycle_max"], walk),
+        "drive_cycle_bound_crb_sigma_locked": worst(cycles, "crb_sigma_locked"),
+        "production_paper_crb_sigma_locked": rms(paper, "crb_sigma_locked"),
+    }
 
 
 def family_figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -292,21 +376,67 @@ def families_table(result: dict[str, Any], tier: str = "production") -> str:
     return "\n".join(lines)
 
 
+#: The verdict's bound figures as table rows: (what, figure, chance figure or "").
+_BOUND_ROWS = (
+    (
+        "ageing: largest σ after 300 s, C a line of unknown offset and slope",
+        "ageing_bound_drift_sigma_max",
+        "ageing_bound_chance",
+    ),
+    ("ageing: rms error after 300 s, C a random walk (the default law's)", "ageing_bound_walk_rms", ""),
+    (
+        "drive cycles: final σ, C a random walk (the default law's)",
+        "drive_cycle_bound_walk_sigma",
+        "drive_cycle_bound_chance",
+    ),
+    ("drive cycles: final σ, C constant for ever (no ageing followed)", "drive_cycle_bound_crb_sigma", ""),
+    (
+        "drive cycles: the same on every locked step (lock transients in)",
+        "drive_cycle_bound_crb_sigma_locked",
+        "",
+    ),
+    ("paper cases: CRB σ (rms), adapting steps", "production_paper_crb_sigma", ""),
+    (
+        "paper cases: the same on every locked step (lock transients in)",
+        "production_paper_crb_sigma_locked",
+        "",
+    ),
+)
+
+
 def verdict_table(result: dict[str, Any]) -> str:
     """The default law's figures against the targets, the paper's law beside them."""
     v = result["verdict"]
     lines = ["| figure | target | default law | paper's law | met |", "|---|---|---|---|---|"]
+    mine = v[DEFAULT_LAW]
     for key, target in TARGETS.items():
-        d, p = v[DEFAULT_LAW].get(key), v[PAPER_LAW].get(key)
-        met = v[DEFAULT_LAW]["met"].get(key)
+        d, p = mine.get(key), v[PAPER_LAW].get(key)
+        met = mine["met"].get(key)
+        limit = f"≤ {target}"
+        if key == "ageing_after_300s_max" and mine.get("ageing_after_300s_target") is not None:
+            limit = f"≤ {target} + floor = {mine['ageing_after_300s_target']:.4f}"
         lines.append(
-            f"| {key.replace('_', ' ')} | ≤ {target} | {num(d)} | {num(p)} | "
+            f"| {key.replace('_', ' ')} | {limit} | {num(d)} | {num(p)} | "
             f"{'yes' if met else ('no' if d is not None else '-')} |"
         )
     for key in ("drive_cycle_max_ideal", "ageing_after_300s_max_ideal", "ageing_drift_while_held_max"):
-        if key in v[DEFAULT_LAW]:
-            d, p = v[DEFAULT_LAW][key], v[PAPER_LAW][key]
+        if key in mine:
+            d, p = mine[key], v[PAPER_LAW][key]
             lines.append(f"| {key.replace('_', ' ')} | - | {num(d)} | {num(p)} | - |")
+    if (
+        mine.get("ageing_bound_drift_sigma_max") is not None
+        or mine.get("drive_cycle_bound_walk_sigma") is not None
+    ):
+        lines += [
+            "",
+            "The bounds behind the targets: the best estimator on the information of the steps the"
+            " default law adapted on, or of every locked step (production tier; docs/laws.md section 7):",
+            "",
+        ]
+        lines += ["| bound | value | its best chance of the target there |", "|---|---|---|"]
+        for label, value, chance in _BOUND_ROWS:
+            odds = num(mine.get(chance), ".2f") if chance else "-"
+            lines.append(f"| {label} | {num(mine.get(value))} | {odds} |")
     return "\n".join(lines)
 
 
@@ -346,9 +476,16 @@ def num(value: float | None, spec: str = ".4f") -> str:
 
 
 def main(
-    config: Config, json_path: Path | None, quick: bool, jobs: int | None, validation: bool = False
+    config: Config,
+    json_path: Path | None,
+    quick: bool,
+    jobs: int | None,
+    validation: bool = False,
+    clock_skew_ppm: float = 0.0,
 ) -> int:
-    result = run_accuracy(config, quick=quick, jobs=jobs, validation=validation)
+    result = run_accuracy(
+        config, quick=quick, jobs=jobs, validation=validation, clock_skew_ppm=clock_skew_ppm
+    )
     print(families_table(result) if validation else table(result))
     if validation:
         print("\n" + verdict_table(result))

@@ -18,13 +18,18 @@ true rate (the plant's noise-free signal)::
 
 No unbiased estimator of C from eq. 5 on those steps does better: the nuisance parameters (each
 stretch's transients, the timing δ) and the torque and momentum noise only raise the bound, and
-it ignores the information outside the adapting steps (the lock transients, the vehicle's own
-inertia, issue 17 item 3). docs/laws.md ("The bound per run") derives the noise figures.
+it ignores the information outside the adapting steps (the lock transients, which
+`step_information` can be given too, the vehicle's own inertia). docs/laws.md ("The bound per
+run") derives the noise figures.
+
+For a C that moves (ageing), `tracking_bound` gives what the best causal estimator could do with
+the same information, C a line or a random walk (docs/laws.md section 7).
 """
 
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -89,23 +94,23 @@ class SensorNoise:
         return k * k * (wheel + motor)
 
 
-def crb_sigma(
+def step_information(
     vehicle: VehicleParams,
     noise: SensorNoise,
     torque_nm: Sequence[float],
     gear: Sequence[float],
     adapting: Sequence[bool],
     dt_s: float,
-) -> float | None:
-    """σ_CRB of C over the steps where `adapting` holds; None when they carry no information.
+) -> array[float]:
+    """The Fisher information about C of each step (1/C², 0 where `adapting` does not hold).
 
     torque_nm: the true map torque T'_e_net per step (N·m), gear: the engaged gear per step,
     adapting: whether the estimator took the step in; all at the period dt_s (s). The torque's
     rate is the central difference (one-sided at the ends)."""
     n = len(torque_nm)
     if not (len(gear) == n == len(adapting)) or not dt_s > 0.0:
-        raise ValueError("crb_sigma: torque, gear and adapting need one value per step, dt_s > 0")
-    info = 0.0
+        raise ValueError("step_information: torque, gear and adapting need one value per step, dt_s > 0")
+    info = array("d", bytes(8 * n))
     cache: dict[int, float] = {}
     for k in range(n):
         if not adapting[k]:
@@ -120,5 +125,105 @@ def crb_sigma(
         if hi == lo:
             continue
         rate = (torque_nm[hi] - torque_nm[lo]) / ((hi - lo) * dt_s)
-        info += rate * rate * dt_s / s
-    return 1.0 / math.sqrt(info) if info > 0.0 else None
+        info[k] = rate * rate * dt_s / s
+    return info
+
+
+def crb_sigma(
+    vehicle: VehicleParams,
+    noise: SensorNoise,
+    torque_nm: Sequence[float],
+    gear: Sequence[float],
+    adapting: Sequence[bool],
+    dt_s: float,
+) -> float | None:
+    """σ_CRB of a constant C over the steps where `adapting` holds (`step_information`); None when
+    they carry no information."""
+    return crb_from_information(step_information(vehicle, noise, torque_nm, gear, adapting, dt_s))
+
+
+def crb_from_information(info: Sequence[float]) -> float | None:
+    """σ_CRB of a constant C from the steps' information (`step_information`); None without any."""
+    total = math.fsum(info)
+    return 1.0 / math.sqrt(total) if total > 0.0 else None
+
+
+@dataclass(frozen=True, slots=True)
+class TrackingBound:
+    """What the best causal estimators could do with one run's information about a moving C.
+
+    drift_sigma_max, drift_sigma_final: C(t) = a + b t with a and b unknown (the most a law could
+    know of an ageing engine short of its rate), the Cramér-Rao bound of C(t) from the data up to
+    t: its largest value over t ≥ `settle_s`, and at the end. inf where the data cannot separate
+    a and b yet.
+    walk_lag_final, walk_sigma_final: C a random walk of intensity q (the default law's model),
+    the Kalman filter on this information: its mean error Ĉ − C at the end on the run's own C
+    profile (the lag behind a drift; 0 for a constant C) and its σ there.
+    walk_rms_after_settle: that filter's rms error √(lag² + σ²) over t ≥ `settle_s`.
+    """
+
+    drift_sigma_max: float
+    drift_sigma_final: float
+    walk_lag_final: float
+    walk_sigma_final: float
+    walk_rms_after_settle: float
+
+
+def tracking_bound(
+    info: Sequence[float],
+    t_s: Sequence[float],
+    c_true: Sequence[float],
+    q_per_s: float,
+    max_sigma: float,
+    settle_s: float,
+) -> TrackingBound:
+    """`TrackingBound` of a run: `info` per step (`step_information`) at the times `t_s` (s), the
+    true C per step, the random walk's intensity `q_per_s` (1/s: σ² growth per second) and the
+    largest σ it grows to (`max_sigma`, the law's `drift_max_uncertainty`, also the prior's σ).
+
+    Linear drift: with S_j = Σ_{t_k ≤ t} I_k t_k^j, σ²(t) = (S₂ − 2 t S₁ + t² S₀)/(S₀ S₂ − S₁²),
+    times relative to the run's length for conditioning. Random walk: per step P += q dt (at most
+    max_sigma²), e −= ΔC (the truth moves), then with information I: K = P I/(1 + P I),
+    e ← (1 − K) e, P ← P/(1 + P I)."""
+    n = len(info)
+    if not (len(t_s) == n == len(c_true)) or n == 0:
+        raise ValueError("tracking_bound: info, t_s and c_true need one value per step")
+    scale = max(float(t_s[-1]), 1e-9)
+    s0 = s1 = s2 = 0.0
+    drift_max = 0.0
+    drift = math.inf
+    p = max_sigma * max_sigma
+    p_max = p
+    e = 0.0
+    c_prev = float(c_true[0])
+    t_prev = float(t_s[0])
+    sq_sum = 0.0
+    sq_n = 0
+    for k in range(n):
+        t = float(t_s[k])
+        i_k = float(info[k])
+        tau = t / scale
+        s0 += i_k
+        s1 += i_k * tau
+        s2 += i_k * tau * tau
+        det = s0 * s2 - s1 * s1
+        drift = math.sqrt((s2 - 2.0 * tau * s1 + tau * tau * s0) / det) if det > 1e-12 * s0 * s2 else math.inf
+        p = min(p + q_per_s * (t - t_prev), p_max)
+        e -= float(c_true[k]) - c_prev
+        if i_k > 0.0:
+            gain = p * i_k / (1.0 + p * i_k)
+            e *= 1.0 - gain
+            p /= 1.0 + p * i_k
+        c_prev = float(c_true[k])
+        t_prev = t
+        if t >= settle_s:
+            drift_max = max(drift_max, drift)
+            sq_sum += e * e + p
+            sq_n += 1
+    return TrackingBound(
+        drift_sigma_max=drift_max if sq_n else math.inf,
+        drift_sigma_final=drift,
+        walk_lag_final=e,
+        walk_sigma_final=math.sqrt(p),
+        walk_rms_after_settle=math.sqrt(sq_sum / sq_n) if sq_n else math.inf,
+    )

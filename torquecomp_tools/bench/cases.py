@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from array import array
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +29,7 @@ from firmware_py.config import Config
 from firmware_py.estimator import Estimator
 from firmware_py.laws import DEFAULT_LAW
 from firmware_py.loop import NullSink, replay_frames
-from firmware_py.measurement import INTEGER_QUANTITIES, QUANTITY_UNITS, Measurement
+from firmware_py.measurement import CLUTCH_LOCKED, INTEGER_QUANTITIES, QUANTITY_UNITS, Measurement
 from firmware_py.replay import RecordingLoop
 from firmware_py.wiring import build_compensator, with_estimator_overrides
 from vcan_sim.candump import DEFAULT_EPOCH_S
@@ -39,10 +40,19 @@ from vcan_sim.scenarios import ScenarioConfig, build_simulation
 from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
 
-from .bound import ADAPTING_STATES, SensorNoise, crb_sigma
+from .bound import (
+    ADAPTING_STATES,
+    SensorNoise,
+    TrackingBound,
+    crb_from_information,
+    step_information,
+    tracking_bound,
+)
 
 _NAMES = tuple(QUANTITY_UNITS)
 TICK_S = 0.01
+#: The drive cycles' figures after the first this many seconds (`metrics`, `run_tracking_bound`), s.
+SETTLE_S = 300.0
 #: Indices in `_NAMES` of the continuous quantities (the ones a period mean averages).
 _CONTINUOUS = tuple(i for i, n in enumerate(_NAMES) if n not in INTEGER_QUANTITIES)
 
@@ -101,6 +111,7 @@ class Case:
     timing_seed: int | None = None  # the ECU timing's draw, if not `seed`'s (EcuBehaviour)
     noise_seed: int | None = None  # the sensor noise's draw, if not `seed`'s
     noise_per_message: bool = False  # a noise stream per message (EcuBehaviour)
+    clock_skew_ppm: float = 0.0  # each ECU's clock skew bound (EcuBehaviour): 0, fixed phases
 
     @property
     def name(self) -> str:
@@ -143,6 +154,7 @@ def simulate(case: Case, ideal: bool = True) -> SimRun:
         timing_seed=case.timing_seed,
         noise_seed=case.noise_seed,
         noise_per_message=case.noise_per_message,
+        clock_skew_ppm=case.clock_skew_ppm,
     )
     stream = FrameStream(sim, build_packers(load_database()), behaviour)
     m = Measurement()
@@ -229,10 +241,12 @@ def _lsb(db: Any, message: str, signal: str) -> float:
     return float(db.get_message_by_name(message).get_signal_by_name(signal).scale)
 
 
-def run_crb_sigma(config: Config, run: SimRun, traj: Trajectory) -> float | None:
-    """The Cramér-Rao bound of C for this run (`bound.crb_sigma`): the run's true map torque and
-    gear at the steps `traj` (a production trajectory) adapted on, the production tier's sensor
-    noise (the contract's wheel- and motor-speed LSBs, vcan-sim's default dither)."""
+def run_information(config: Config, run: SimRun, traj: Trajectory, locked: bool = False) -> array[float]:
+    """The Fisher information about C of each step of `traj` (a production trajectory;
+    `bound.step_information`): the run's true map torque and gear at the steps it adapted on (with
+    `locked`: at every step the plant's engine clutch was locked in gear, no shift, the engine
+    running, the lock transients included), the production tier's sensor noise (the contract's
+    wheel- and motor-speed LSBs, vcan-sim's default dither)."""
     vehicle = config.vehicle
     params = config.law_params.get(DEFAULT_LAW)
     all_wheels = bool(getattr(params, "use_all_wheels", False))
@@ -246,17 +260,46 @@ def run_crb_sigma(config: Config, run: SimRun, traj: Trajectory) -> float | None
     )
     i_torque = _NAMES.index("engine_torque_nominal_nm")
     i_gear = _NAMES.index("gear")
+    i_clutch = _NAMES.index("engine_clutch_state")
+    i_engaged = _NAMES.index("gearbox_clutch_engaged")
+    i_shift = _NAMES.index("shift_in_progress")
+    i_running = _NAMES.index("engine_running")
     last = len(run.snapshots) - 1
-    torque, gear, adapting = array("d"), array("d"), []
+    torque, gear, taken = array("d"), array("d"), []
     for t, state in zip(traj.t_s, traj.state, strict=True):
         snap = run.snapshots[min(max(round(t / TICK_S) - 1, 0), last)]
         torque.append(snap[i_torque])
         gear.append(snap[i_gear])
-        adapting.append(state in ADAPTING_STATES)
-    return crb_sigma(vehicle, noise, torque, gear, adapting, TICK_S)
+        if locked:
+            taken.append(
+                snap[i_clutch] == CLUTCH_LOCKED
+                and bool(snap[i_engaged])
+                and not snap[i_shift]
+                and bool(snap[i_running])
+            )
+        else:
+            taken.append(state in ADAPTING_STATES)
+    return step_information(vehicle, noise, torque, gear, taken, TICK_S)
 
 
-def metrics(traj: Trajectory, settle_s: float = 300.0) -> dict[str, float | None]:
+def run_crb_sigma(config: Config, run: SimRun, traj: Trajectory) -> float | None:
+    """The Cramér-Rao bound of a constant C for this run (`run_information`)."""
+    return crb_from_information(run_information(config, run, traj))
+
+
+def run_tracking_bound(
+    config: Config, traj: Trajectory, info: Sequence[float], settle_s: float = SETTLE_S
+) -> TrackingBound:
+    """`bound.tracking_bound` of a production trajectory with its steps' information `info`
+    (`run_information`) and its true C, the random walk's intensity and ceiling the default law's
+    (`drift_per_sqrt_s`², `drift_max_uncertainty`)."""
+    p = config.law_params[DEFAULT_LAW]
+    drift = float(getattr(p, "drift_per_sqrt_s", 0.0))
+    ceiling = float(getattr(p, "drift_max_uncertainty", math.inf))
+    return tracking_bound(info, traj.t_s, traj.c_true, drift * drift, ceiling, settle_s)
+
+
+def metrics(traj: Trajectory, settle_s: float = SETTLE_S) -> dict[str, float | None]:
     """Final error, time to within 1 %, worst error after that, worst error after `settle_s`, and
     the largest change of the true C while Ĉ was held after `settle_s`."""
     n = len(traj.c_hat)
