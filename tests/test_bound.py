@@ -18,9 +18,20 @@ from torquecomp_tools.bench.accuracy import (
     family_figures,
     verdict,
 )
-from torquecomp_tools.bench.bound import SensorNoise, crb_sigma, tracking_bound
+from torquecomp_tools.bench.bound import SensorNoise, crb_from_information, step_information, tracking_bound
 
 DT_S = 0.01
+
+
+def crb_sigma(
+    vehicle: VehicleParams,
+    noise: SensorNoise,
+    torque: list[float],
+    gear: list[float],
+    adapting: list[bool],
+    dt_s: float,
+) -> float | None:
+    return crb_from_information(step_information(vehicle, noise, torque, gear, adapting, dt_s))
 
 
 def _sine(amplitude_nm: float, freq_hz: float, seconds: float) -> list[float]:

@@ -129,21 +129,9 @@ def step_information(
     return info
 
 
-def crb_sigma(
-    vehicle: VehicleParams,
-    noise: SensorNoise,
-    torque_nm: Sequence[float],
-    gear: Sequence[float],
-    adapting: Sequence[bool],
-    dt_s: float,
-) -> float | None:
-    """σ_CRB of a constant C over the steps where `adapting` holds (`step_information`); None when
-    they carry no information."""
-    return crb_from_information(step_information(vehicle, noise, torque_nm, gear, adapting, dt_s))
-
-
 def crb_from_information(info: Sequence[float]) -> float | None:
-    """σ_CRB of a constant C from the steps' information (`step_information`); None without any."""
+    """σ_CRB of a constant C from the steps' information (`step_information`): 1/√ΣI_k; None
+    when the steps carry none."""
     total = math.fsum(info)
     return 1.0 / math.sqrt(total) if total > 0.0 else None
 
