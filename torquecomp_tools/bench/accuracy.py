@@ -30,7 +30,8 @@ TIERS = ("ideal", "production")
 
 #: Accuracy targets for the default law (README, Results). `production_paper_efficiency` is the
 #: paper runs' spread over their Cramér-Rao bound, `production_paper_bias_sigma` their mean error
-#: in units of that spread (absolute value).
+#: in units of that spread (absolute value); `ageing_after_300s_max` is met within its value plus
+#: the drift-while-held floor (`_limit`).
 TARGETS = {
     "ideal_paper_max": 0.002,
     "production_paper_median": 0.005,
