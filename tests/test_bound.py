@@ -15,6 +15,7 @@ from torquecomp_tools.bench.accuracy import (
     cases_for,
     chance_within,
     families,
+    families_table,
     family_figures,
     verdict,
 )
@@ -117,6 +118,17 @@ def test_family_figures_are_the_sample_statistics() -> None:
     # the bound is the rms of the runs' bounds: what an efficient estimator's spread would be
     g = family_figures([_row(0.0, 0.01), _row(0.01, 0.02)])
     assert g["crb_sigma"] == pytest.approx(math.sqrt((0.01**2 + 0.02**2) / 2))
+    assert g["walk_sigma"] is None  # no run has a tracking bound (the paper cases)
+    walks = [{**_row(0.0, 0.01, "wltc"), "walk_bound_sigma_final": w} for w in (0.01, 0.02)]
+    assert family_figures(walks)["walk_sigma"] == pytest.approx(math.sqrt((0.01**2 + 0.02**2) / 2))
+
+
+def test_the_families_table_is_made_from_the_runs() -> None:
+    """The table recomputes the families from the runs, so a result written before a figure was
+    added still shows it."""
+    rows = [{**_row(0.02, 0.003, scenario="wltc", c_true=0.9), "walk_bound_sigma_final": 0.0184}]
+    text = families_table({"cases": rows, "families": []})
+    assert "| wltc | filtered_rls | 1 | +0.0200 | - | 0.0030 | - | 0.0184 |" in text
 
 
 def test_families_group_each_paper_case_and_all_of_them() -> None:

@@ -311,9 +311,12 @@ def family_figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Signed-error statistics of a set of runs: `bias` (mean Ĉ − C), its standard error, `sigma`
     (the spread, sample standard deviation), `crb_sigma` (the rms of the runs' Cramér-Rao bounds:
     the spread an efficient unbiased estimator would show), `efficiency` (sigma over crb_sigma),
-    `bias_sigma` (bias over sigma), the median and worst |Ĉ − C| and how many exceed 0.01."""
+    `bias_sigma` (bias over sigma), the median and worst |Ĉ − C| and how many exceed 0.01;
+    `walk_sigma`, for runs that have it (the drive cycles), the rms of their random-walk bound's
+    final σ (`bound.TrackingBound`): the spread a law with the default law's memory cannot beat."""
     errors = [r["error"] for r in rows if r.get("error") is not None and math.isfinite(r["error"])]
     bounds = [r["crb_sigma"] for r in rows if r.get("crb_sigma") is not None]
+    walks = [r["walk_bound_sigma_final"] for r in rows if r.get("walk_bound_sigma_final") is not None]
     n = len(errors)
     bias = statistics.fmean(errors) if errors else None
     sigma = statistics.stdev(errors) if n >= 2 else None
@@ -325,6 +328,7 @@ def family_figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "sigma": sigma,
         "crb_sigma": crb,
         "efficiency": sigma / crb if sigma is not None and crb else None,
+        "walk_sigma": math.sqrt(statistics.fmean(w * w for w in walks)) if walks else None,
         "bias_sigma": bias / sigma if bias is not None and sigma else None,
         "median_abs_error": statistics.median(abs(e) for e in errors) if errors else None,
         "max_abs_error": max(abs(e) for e in errors) if errors else None,
@@ -358,21 +362,23 @@ def families(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def families_table(result: dict[str, Any], tier: str = "production") -> str:
     """The families of one tier as a Markdown table, both laws."""
     lines = [
-        "| family | law | runs | bias (mean Ĉ−C) | σ | CRB σ | σ/CRB | bias/σ | median \\|Ĉ−C\\| "
+        "| family | law | runs | bias (mean Ĉ−C) | σ | CRB σ | σ/CRB | walk σ | bias/σ | median \\|Ĉ−C\\| "
         "| worst | > 0.01 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def rank(f: dict[str, Any]) -> int:  # the paper cases, then all of them, then the cycles
         name = str(f["family"])
         return 0 if name.startswith("paper C") else (1 if name == "paper (all)" else 2)
 
-    chosen = [f for f in result.get("families", []) if f["tier"] == tier]
+    # from the runs themselves, so that a figure added to `family_figures` needs no new run
+    chosen = [f for f in families(result.get("cases", [])) if f["tier"] == tier]
     for f in sorted(chosen, key=lambda f: (LAWS.index(f["law"]), rank(f))):
         lines.append(
             f"| {f['family']} | {f['law']} | {f['runs']} | {num(f['bias'], '+.4f')} | {num(f['sigma'])} "
-            f"| {num(f['crb_sigma'])} | {num(f['efficiency'], '.2f')} | {num(f['bias_sigma'], '+.2f')} "
-            f"| {num(f['median_abs_error'])} | {num(f['max_abs_error'])} | {f['above_0_01']} |"
+            f"| {num(f['crb_sigma'])} | {num(f['efficiency'], '.2f')} | {num(f['walk_sigma'])} "
+            f"| {num(f['bias_sigma'], '+.2f')} | {num(f['median_abs_error'])} | {num(f['max_abs_error'])} "
+            f"| {f['above_0_01']} |"
         )
     return "\n".join(lines)
 

@@ -47,7 +47,9 @@ def render(results: Path) -> str:
             "",
             accuracy.table(acc),
             "",
-            "Per case family (production tier; CRB σ: the rms of the runs' own Cramér-Rao bounds):",
+            "Per case family (production tier; CRB σ: the rms of the runs' own Cramér-Rao bounds for a"
+            " constant C; walk σ: the same for C the default law's random walk, the memory that"
+            " follows ageing, docs/laws.md section 7):",
             "",
             accuracy.families_table(acc),
             "",
