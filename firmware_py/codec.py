@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import Any
 
 from .codegen import compile_decoder, compile_encoder, compile_timeout_check
 from .config import ContractConfig, MessageRule, SignalRef
+from .dbcload import load_dbc as load_dbc  # re-exported: where the codec loads its DBC
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
 from .layout import EXTENDED_FLAG as EXTENDED_FLAG  # re-exported: the layout names the codec's users import
@@ -55,23 +55,6 @@ REQUIRED_INPUTS = (
     "gearbox_clutch_engaged",
     "engine_clutch_state",
 )
-
-
-def load_dbc(path: Path) -> Any:
-    """Load a DBC with cantools in strict mode; any failure becomes a `ConfigError`."""
-    import cantools
-
-    if path.exists() and not path.is_file():  # a FIFO would block the load, a device never end it
-        raise ConfigError(str(path), "", "not a regular file", "a DBC file")
-    try:
-        return cantools.database.load_file(str(path), database_format="dbc", strict=True)
-    except FileNotFoundError:
-        raise ConfigError(str(path), "", "no such file", "a DBC file") from None
-    except Exception as exc:  # cantools raises many unrelated types for bad input
-        text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(
-            str(path), "", f"a DBC that does not load ({text})", "a DBC that cantools loads with strict=True"
-        ) from None
 
 
 class CommandRecord:
@@ -208,7 +191,7 @@ class FrameCodec:
     ) -> FrameCodec:
         """Load the contract's DBC (and key, `load_contract_key`) and compile the mapping."""
         key = load_contract_key(contract)
-        dbc = load_dbc(contract.dbc)
+        dbc = load_dbc(contract.dbc, strict=contract.dbc_strict)
         return cls(dbc, contract, vehicle, str(contract.dbc), key, freshness_start, rate_limits, rate_sink)
 
     # -- building ---------------------------------------------------------------------------------------
@@ -531,7 +514,7 @@ class FrameCodec:
         """Accepted and rejected counts per received message."""
         table: dict[str, dict[str, int]] = {}
         for rx in self._reported:
-            row = {"accepted": rx.accepted}
+            row = {"frames": self.received(rx), "accepted": rx.accepted}
             row.update({reason: rx.rejected[i] for i, reason in enumerate(REJECTION_REASONS)})
             row["counter_skips"] = rx.counter_skips
             row["timeouts"] = rx.timeouts
@@ -543,6 +526,20 @@ class FrameCodec:
             row["auth_stale"] = rx.evidence[AUTH_FRESHNESS]
             table[rx.name] = row
         return table
+
+    def received(self, rx: RxMessage) -> int:
+        """Frames of `rx` received, accepted or rejected for any reason."""
+        return rx.accepted + sum(rx.rejected)
+
+    def messages_never_seen(self) -> list[str]:
+        """The received messages of which no frame at all arrived (accepted or rejected)."""
+        return [rx.name for rx in self._rx_list if self.received(rx) == 0]
+
+    def inputs_never_seen(self) -> dict[str, str]:
+        """Input quantity -> its message, for every mapped input of which no frame was accepted
+        (none arrived, or every one was rejected): the estimator never had a value of it. In the
+        order of the mapping."""
+        return {field.quantity: rx.name for rx in self._rx_list if rx.accepted == 0 for field in rx.fields}
 
     def restart_inputs(self) -> None:
         """Forget every message's timing, as after receive times that jumped back: each is stale

@@ -182,6 +182,9 @@ class ContractConfig:
     inputs: Mapping[str, SignalRef]
     outputs: Mapping[str, SignalRef]
     profile: str = "torquecomp-crc8"
+    #: Load the DBC strictly (cantools' strict mode); false for production DBCs that have
+    #: overlapping signals or IDs with flag bits (firmware_py.dbcload).
+    dbc_strict: bool = True
     counter_signal: str = "AliveCounter"
     checksum_signal: str = "Checksum"
     #: A message times out after this many cycle times without an accepted frame.
@@ -543,3 +546,16 @@ def replace_bus(config: Config, **changes: object) -> Config:
     if not values:
         return config
     return dataclasses.replace(config, bus=dataclasses.replace(config.bus, **values))  # type: ignore[arg-type]
+
+
+def replace_dbc(config: Config, dbc: Path | None = None, strict: bool | None = None) -> Config:
+    """A copy of `config` reading `dbc` in place of its `contract.dbc` (`--dbc`), and/or loading
+    it strictly or not (`--no-strict`); the mapping is checked against it when the codec is built."""
+    changes: dict[str, object] = {}
+    if dbc is not None:
+        changes["dbc"] = dbc
+    if strict is not None:
+        changes["dbc_strict"] = strict
+    if not changes:
+        return config
+    return dataclasses.replace(config, contract=dataclasses.replace(config.contract, **changes))  # type: ignore[arg-type]
