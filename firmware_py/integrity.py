@@ -17,6 +17,11 @@ Profiles shipped (select with `[contract] profile = NAME`, or per message):
   with the checksum field zeroed (Toyota's rule).
 - ``none``: no checksum and no counter check (for buses that have neither).
 
+The maker families opendbc checks on powertrain messages, each as opendbc publishes it (the
+classes' docstrings name the functions; tests/test_integrity_makers.py has the vectors):
+``toyota``, ``hyundai-nibble``, ``hyundai-crc8``, ``honda``, ``vw-mqb`` (AUTOSAR E2E profile 2-style
+CRC-8H2F with per-message data IDs) and ``subaru``.
+
 A vehicle-specific rule is added by subclassing `IntegrityProfile` and calling
 `register_profile`.
 """
@@ -24,6 +29,8 @@ A vehicle-specific rule is added by subclassing `IntegrityProfile` and calling
 from __future__ import annotations
 
 from collections.abc import Callable
+
+from .errors import TorquecompError
 
 
 def _crc8_table(poly: int) -> tuple[int, ...]:
@@ -238,11 +245,193 @@ class NoIntegrityProfile(IntegrityProfile):
         return 0
 
 
+# -- the maker families opendbc supports on powertrain messages ----------------------------------------
+#
+# The algorithms as opendbc publishes them (commaai/opendbc: opendbc/can/car_specific.cc and
+# opendbc/can/_checksums.py, the functions named in each class; the test vectors and their sources
+# are in tests/test_integrity_makers.py). One difference throughout: opendbc finds the checksum by
+# its fixed place per maker, this codec by the message's checksum signal, whose bits `keep` zeroes.
+
+
+class ProfileError(TorquecompError):
+    """A profile that cannot check a message (a VW message without a data ID)."""
+
+
+def _address_bytes_sum(arbitration_id: int) -> int:
+    """Sum of the bytes of the identifier as an integer, low byte first (opendbc's Toyota and
+    Subaru rules: `while (address) { s += address & 0xFF; address >>= 8; }`)."""
+    total = 0
+    while arbitration_id:
+        total += arbitration_id & 0xFF
+        arbitration_id >>= 8
+    return total
+
+
+class ToyotaProfile(IdSumProfile):
+    """``toyota``: opendbc's `toyota_checksum`, (length + the identifier's bytes + the payload
+    bytes but the checksum) mod 256; the checksum is the last byte. The same sum as ``id-sum``."""
+
+    name = "toyota"
+
+
+class HyundaiNibbleProfile(NibbleSumProfile):
+    """``hyundai-nibble``: Hyundai/Kia's 4-bit checksum (opendbc's safety `hyundai_compute_checksum`;
+    EMS16, TCS13, SCC12): (16 - sum of the payload's nibbles, checksum nibble zeroed) mod 16. The
+    same sum as ``nibble-sum``."""
+
+    name = "hyundai-nibble"
+
+
+def _crc8_msb(poly: int, init: int, xor_out: int, data: bytes | bytearray, keep: bytes) -> int:
+    """CRC-8, MSB first, over the bytes of `data` that `keep` does not zero whole (a checksum byte
+    is skipped, not fed in as zero, as the CRC rules below define it)."""
+    table = _crc8_table(poly)
+    crc = init
+    for i in range(len(data)):
+        if keep[i]:
+            crc = table[crc ^ (data[i] & keep[i])]
+    return crc ^ xor_out
+
+
+class HyundaiCrc8Profile(IntegrityProfile):
+    """``hyundai-crc8``: Hyundai/Kia's CRC-8 (opendbc's `hyundai_checksum` in
+    opendbc/car/hyundai/hyundaican.py: crcmod `mkCrcFun(0x11D, initCrc=0xFD, xorOut=0xDF)`, whose
+    initCrc is the CRC of no data, so the register starts at 0xFD ^ 0xDF = 0x22): polynomial 0x1D,
+    register 0x22, final XOR 0xDF, over the payload bytes but the checksum byte, no identifier."""
+
+    name = "hyundai-crc8"
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        return _crc8_msb(0x1D, 0x22, 0xDF, data, keep)
+
+
+class HondaProfile(IntegrityProfile):
+    """``honda``: opendbc's `honda_checksum`, (8 - the sum of the identifier's nibbles and of the
+    payload's nibbles but the checksum nibble, + 3 for a 29-bit identifier) mod 16. opendbc tells a
+    29-bit identifier by its value (above 0x7FF), this profile by the frame's format. Counter: 2
+    bits in opendbc's DBCs, +1 per frame."""
+
+    name = "honda"
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        total = 0
+        address = arbitration_id
+        while address:
+            total += address & 0x0F
+            address >>= 4
+        for i in range(len(data)):
+            b = data[i] & keep[i]
+            total += (b & 0x0F) + (b >> 4)
+        total = 8 - total
+        if is_extended:
+            total += 3
+        return total & 0x0F
+
+
+class SubaruProfile(IntegrityProfile):
+    """``subaru``: opendbc's `subaru_checksum` (global platform), (the identifier's bytes + the
+    payload bytes but the checksum) mod 256; the checksum is byte 0, the counter the low nibble of
+    byte 1. opendbc skips byte 0 whatever the DBC says; this profile the checksum signal's bits."""
+
+    name = "subaru"
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        total = _address_bytes_sum(arbitration_id)
+        for i in range(len(data)):
+            total += data[i] & keep[i]
+        return total & 0xFF
+
+
+#: Volkswagen MQB's E2E data IDs ("magic" pad bytes), per identifier, for alive counter 0-15:
+#: facts from commaai/opendbc opendbc/can/car_specific.cc (`volkswagen_mqb_meb_checksum`), the
+#: table its tests/test_checksums.py frames confirm. One value stands for all 16 counters.
+VW_MQB_DATA_IDS: dict[int, tuple[int, ...]] = {
+    0x040: (0x40,), 0x086: (0x86,), 0x09F: (0xF5,),
+    0x0AD: (0x3F, 0x69, 0x39, 0xDC, 0x94, 0xF9, 0x14, 0x64, 0xD8, 0x6A, 0x34, 0xCE, 0xA2, 0x55, 0xB5, 0x2C),
+    0x0DB: (0x09, 0xFA, 0xCA, 0x8E, 0x62, 0xD5, 0xD1, 0xF0, 0x31, 0xA0, 0xAF, 0xDA, 0x4D, 0x1A, 0x0A, 0x97),
+    0x0FC: (0x77, 0x5C, 0xA0, 0x89, 0x4B, 0x7C, 0xBB, 0xD6, 0x1F, 0x6C, 0x4F, 0xF6, 0x20, 0x2B, 0x43, 0xDD),
+    0x0FD: (0xB4, 0xEF, 0xF8, 0x49, 0x1E, 0xE5, 0xC2, 0xC0, 0x97, 0x19, 0x3C, 0xC9, 0xF1, 0x98, 0xD6, 0x61),
+    0x101: (0xAA,),
+    0x102: (0xD7, 0x12, 0x85, 0x7E, 0x0B, 0x34, 0xFA, 0x16, 0x7A, 0x25, 0x2D, 0x8F, 0x04, 0x8E, 0x5D, 0x35),
+    0x106: (0x07,),
+    0x10B: (0x77, 0x5C, 0xA0, 0x89, 0x4B, 0x7C, 0xBB, 0xD6, 0x1F, 0x6C, 0x4F, 0xF6, 0x20, 0x2B, 0x43, 0xDD),
+    0x116: (0xAC,), 0x117: (0x16,),
+    0x120: (0xC4, 0xE2, 0x4F, 0xE4, 0xF8, 0x2F, 0x56, 0x81, 0x9F, 0xE5, 0x83, 0x44, 0x05, 0x3F, 0x97, 0xDF),
+    0x121: (0xE9, 0x65, 0xAE, 0x6B, 0x7B, 0x35, 0xE5, 0x5F, 0x4E, 0xC7, 0x86, 0xA2, 0xBB, 0xDD, 0xEB, 0xB4),
+    0x122: (0x37, 0x7D, 0xF3, 0xA9, 0x18, 0x46, 0x6D, 0x4D, 0x3D, 0x71, 0x92, 0x9C, 0xE5, 0x32, 0x10, 0xB9),
+    0x126: (0xDA,),
+    0x12B: (0x6A, 0x38, 0xB4, 0x27, 0x22, 0xEF, 0xE1, 0xBB, 0xF8, 0x80, 0x84, 0x49, 0xC7, 0x9E, 0x1E, 0x2B),
+    0x12E: (0xF8, 0xE5, 0x97, 0xC9, 0xD6, 0x07, 0x47, 0x21, 0x66, 0xDD, 0xCF, 0x6F, 0xA1, 0x94, 0x74, 0x63),
+    0x139: (0xED, 0x03, 0x1C, 0x13, 0xC6, 0x23, 0x78, 0x7A, 0x8B, 0x40, 0x14, 0x51, 0xBF, 0x68, 0x32, 0xBA),
+    0x13D: (0x20, 0xCA, 0x68, 0xD5, 0x1B, 0x31, 0xE2, 0xDA, 0x08, 0x0A, 0xD4, 0xDE, 0x9C, 0xE4, 0x35, 0x5B),
+    0x14C: (0x16, 0x35, 0x59, 0x15, 0x9A, 0x2A, 0x97, 0xB8, 0x0E, 0x4E, 0x30, 0xCC, 0xB3, 0x07, 0x01, 0xAD),
+    0x14D: (0x1A, 0x65, 0x81, 0x96, 0xC0, 0xDF, 0x11, 0x92, 0xD3, 0x61, 0xC6, 0x95, 0x8C, 0x29, 0x21, 0xB5),
+    0x187: (0x7F, 0xED, 0x17, 0xC2, 0x7C, 0xEB, 0x44, 0x21, 0x01, 0xFA, 0xDB, 0x15, 0x4A, 0x6B, 0x23, 0x05),
+    0x1A4: (0x69, 0xBB, 0x54, 0xE6, 0x4E, 0x46, 0x8D, 0x7B, 0xEA, 0x87, 0xE9, 0xB3, 0x63, 0xCE, 0xF8, 0xBF),
+    0x1AB: (0x13, 0x21, 0x9B, 0x6A, 0x9A, 0x62, 0xD4, 0x65, 0x18, 0xF1, 0xAB, 0x16, 0x32, 0x89, 0xE7, 0x26),
+    0x1F0: (0x2F, 0x3C, 0x22, 0x60, 0x18, 0xEB, 0x63, 0x76, 0xC5, 0x91, 0x0F, 0x27, 0x34, 0x04, 0x7F, 0x02),
+    0x20A: (0x9D, 0xE8, 0x36, 0xA1, 0xCA, 0x3B, 0x1D, 0x33, 0xE0, 0xD5, 0xBB, 0x5F, 0xAE, 0x3C, 0x31, 0x9F),
+    0x26B: (0xCE, 0xCC, 0xBD, 0x69, 0xA1, 0x3C, 0x18, 0x76, 0x0F, 0x04, 0xF2, 0x3A, 0x93, 0x24, 0x19, 0x51),
+    0x30C: (0x0F,), 0x30F: (0x0C,), 0x324: (0x27,),
+    0x3BE: (0x1F, 0x28, 0xC6, 0x85, 0xE6, 0xF8, 0xB0, 0x19, 0x5B, 0x64, 0x35, 0x21, 0xE4, 0xF7, 0x9C, 0x24),
+    0x3C0: (0xC3,),
+    0x3D5: (0xC5, 0x39, 0xC7, 0xF9, 0x92, 0xD8, 0x24, 0xCE, 0xF1, 0xB5, 0x7A, 0xC4, 0xBC, 0x60, 0xE3, 0xD1),
+    0x65D: (0xAC, 0xB3, 0xAB, 0xEB, 0x7A, 0xE1, 0x3B, 0xF7, 0x73, 0xBA, 0x7C, 0x9E, 0x06, 0x5F, 0x02, 0xD9),
+}  # fmt: skip
+
+_CRC8H2F_TABLE = _crc8_table(0x2F)
+
+
+class VwMqbProfile(IntegrityProfile):
+    """``vw-mqb``: Volkswagen MQB's AUTOSAR E2E profile 2-style CRC (opendbc's
+    `volkswagen_mqb_meb_checksum`): CRC-8H2F (polynomial 0x2F, initial 0xFF, final XOR 0xFF) over
+    the payload bytes but the checksum (byte 0), then the message's data ID for the alive counter
+    (the low nibble of byte 1, 4 bits, +1 per frame), `data_ids` (default `VW_MQB_DATA_IDS`). A
+    message whose identifier has no data ID is refused when the codec is built."""
+
+    name = "vw-mqb"
+
+    def __init__(self, data_ids: dict[int, tuple[int, ...]] | None = None) -> None:
+        self.data_ids = dict(VW_MQB_DATA_IDS if data_ids is None else data_ids)
+
+    def _pads(self, arbitration_id: int) -> tuple[int, ...]:
+        pads = self.data_ids.get(arbitration_id)
+        if pads is None:
+            known = ", ".join(f"0x{i:X}" for i in sorted(self.data_ids))
+            raise ProfileError(
+                f"vw-mqb: no E2E data ID for message 0x{arbitration_id:X} (known: {known}); "
+                "register a profile with its data IDs"
+            )
+        return pads * 16 if len(pads) == 1 else pads
+
+    def checksum(self, arbitration_id: int, is_extended: bool, data: bytes | bytearray, keep: bytes) -> int:
+        pads = self._pads(arbitration_id)
+        table = _CRC8H2F_TABLE
+        crc = 0xFF
+        for i in range(len(data)):
+            if keep[i]:
+                crc = table[crc ^ (data[i] & keep[i])]
+        counter = data[1] & 0x0F if len(data) > 1 else 0
+        return table[crc ^ pads[counter]] ^ 0xFF
+
+    def checker(
+        self, arbitration_id: int, is_extended: bool, keep: bytes
+    ) -> Callable[[bytes | bytearray], int]:
+        self._pads(arbitration_id)  # refused now, not at the first frame
+        return super().checker(arbitration_id, is_extended, keep)
+
+
 _PROFILES: dict[str, Callable[[], IntegrityProfile]] = {
     Crc8J1850Profile.name: Crc8J1850Profile,
     NibbleSumProfile.name: NibbleSumProfile,
     IdSumProfile.name: IdSumProfile,
     NoIntegrityProfile.name: NoIntegrityProfile,
+    ToyotaProfile.name: ToyotaProfile,
+    HyundaiNibbleProfile.name: HyundaiNibbleProfile,
+    HyundaiCrc8Profile.name: HyundaiCrc8Profile,
+    HondaProfile.name: HondaProfile,
+    SubaruProfile.name: SubaruProfile,
+    VwMqbProfile.name: VwMqbProfile,
 }
 
 
