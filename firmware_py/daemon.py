@@ -32,7 +32,7 @@ from typing import Any
 
 from . import logsetup
 from .buslink import BusLink
-from .config import Config, load_config, replace_bus
+from .config import Config, load_config, replace_bus, replace_dbc
 from .errors import TorquecompError
 from .loop import CompensatorLoop, NullSink, Schedule
 from .notify import Notifier
@@ -68,8 +68,12 @@ class Daemon:
         loop_class: type[CompensatorLoop] | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        dbc_override: tuple[Path | None, bool | None] = (None, None),
     ) -> None:
         self.config = config
+        #: `--dbc` and `--no-strict`: the DBC read in place of the file's `contract.dbc`, and how
+        #: strictly (None: the file's), at start and on every reload.
+        self.dbc_override = dbc_override
         self.loop_class = loop_class
         self.clock = clock
         self.sleep = sleep
@@ -143,6 +147,7 @@ class Daemon:
         self.notifier.reloading()
         try:
             config = replace_bus(load_config(self.config_path), **self.bus_overrides)
+            config = replace_dbc(config, *self.dbc_override)
             comp = self._build(config)
             self._move_state(config)
         except TorquecompError as exc:

@@ -10,22 +10,24 @@ the read; a ``.gz`` that breaks off ends the read with `stats.error` set. Other 
 ``.blf``, ``.trc``, ``.csv``, ``.db``, ``.mf4`` and their ``.gz`` where python-can
 supports it) go through python-can's readers (the text ones on a file opened here as ASCII,
 any other byte read as U+FFFD); an error inside such a file ends the read with `stats.error`
-set (those readers cannot resume), and the frames before it count.
-Remote and error frames are counted in `stats.skipped` and not yielded; a frame whose
-timestamp is not finite or beyond `candump.MAX_TIMESTAMP_S`, a line longer than `CHUNK_BYTES`
-and a line python-can's TRC reader cannot parse count in `stats.malformed`.
+set (those readers cannot resume), and the frames before it count. A candump log of which over
+half the lines are malformed is refused after the read (`LogStats.check_not_mostly_malformed`).
+Remote and error frames are counted in `stats.skipped` and not yielded; a frame whose timestamp
+is not finite or beyond `candump.MAX_TIMESTAMP_S`, a line longer than `CHUNK_BYTES` and a line
+python-can's TRC reader cannot parse count in `stats.malformed`.
 """
 
 from __future__ import annotations
 
 import gzip
+import io
 import itertools
 import logging
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import IO, TYPE_CHECKING
 
 from .candump import MAX_TIMESTAMP_S, Frame, parse_block
 from .codec import EXTENDED_FLAG
@@ -53,6 +55,16 @@ class LogStats:
     size_bytes: int = 0
     read_bytes: int = 0
 
+    def check_not_mostly_malformed(self, path: str | Path) -> None:
+        """Raise `LogFormatError` when over half the text lines read were malformed: such a file
+        is not a log of this format (a binary file, another format under a .log name), and
+        replaying the few lines that happen to parse would report a result from noise."""
+        if self.lines and 2 * self.malformed > self.lines:
+            raise LogFormatError(
+                f"{path}: {self.malformed} of its {self.lines} lines are malformed (first at line "
+                f"{self.first_malformed_line}): not a candump -L log"
+            )
+
 
 def _suffixes(path: Path) -> tuple[str, bool]:
     suffixes = [s.lower() for s in path.suffixes]
@@ -62,34 +74,74 @@ def _suffixes(path: Path) -> tuple[str, bool]:
     return (suffixes[-1] if suffixes else ""), compressed
 
 
-def read_frames(path: str | Path, stats: LogStats) -> Iterator[Frame]:
+#: What `--format` may name: a log's format without its suffix (the suffix's own spelling).
+LOG_FORMATS = ("log", *(suffix[1:] for suffix in PYTHON_CAN_SUFFIXES))
+#: The path that means standard input (a `--format` is then needed).
+STDIN = "-"
+#: Formats python-can cannot read from a stream (a database file, a seekable MF4).
+_FILE_ONLY_FORMATS = ("db", "mf4")
+
+
+def read_frames(path: str | Path, stats: LogStats, fmt: str | None = None) -> Iterator[Frame]:
     """Every data frame ``(t_s, key, data)`` of the log at `path`, in order.
 
     Raises `LogFormatError` at once for a missing file or an unknown suffix.
     """
-    return itertools.chain.from_iterable(read_frame_blocks(path, stats))
+    return itertools.chain.from_iterable(read_frame_blocks(path, stats, fmt))
 
 
-def read_frame_blocks(path: str | Path, stats: LogStats) -> Iterator[list[Frame]]:
+def read_frame_blocks(path: str | Path, stats: LogStats, fmt: str | None = None) -> Iterator[list[Frame]]:
     """The frames of `read_frames` in consecutive lists (a block of the file each, never empty).
 
-    Raises `LogFormatError` at once for a missing file or an unknown suffix.
+    `fmt` (one of `LOG_FORMATS`) overrides the format the suffix names; `path` `STDIN` reads
+    standard input in format `fmt`, gzip-compressed or not (told by its first bytes). Raises
+    `LogFormatError` at once for a missing file, an unknown suffix or format, or standard input
+    without a format.
     """
+    if fmt is not None and fmt not in LOG_FORMATS:
+        raise LogFormatError(f"unknown log format {fmt!r}; expected one of {', '.join(LOG_FORMATS)}")
+    if str(path) == STDIN:
+        if fmt is None:
+            raise LogFormatError(f"standard input ({STDIN}) needs --format, one of {', '.join(LOG_FORMATS)}")
+        if fmt in _FILE_ONLY_FORMATS:
+            raise LogFormatError(f"a .{fmt} log cannot be read from standard input: name its file")
+        return _read_stdin(fmt, stats)
     path = Path(path)
     if not path.is_file():
         if path.is_dir():
             raise LogFormatError(f"{path}: a directory, not a log file")
         raise LogFormatError(f"{path}: {'not a regular file' if path.exists() else 'no such log file'}")
     suffix, compressed = _suffixes(path)
+    if fmt is not None:
+        suffix = f".{fmt}"
     if suffix != ".log" and suffix not in PYTHON_CAN_SUFFIXES:
         raise LogFormatError(
             f"{path}: unknown log format {suffix or '(no suffix)'!r}; expected .log (candump -L) or one of "
-            f"{', '.join(PYTHON_CAN_SUFFIXES)} (optionally .gz)"
+            f"{', '.join(PYTHON_CAN_SUFFIXES)} (optionally .gz), or name it with --format"
         )
     stats.size_bytes = 0 if compressed else path.stat().st_size
     if suffix == ".log":
         return _read_candump_file(path, compressed, stats)
-    return _read_python_can(path, suffix, compressed, stats)
+    return _read_python_can(path, suffix, compressed, stats, by_class=fmt is not None)
+
+
+def _read_stdin(fmt: str, stats: LogStats) -> Iterator[list[Frame]]:
+    """The frames of standard input, a log in format `fmt`; gzip when it starts with gzip's magic."""
+    import sys
+
+    raw = sys.stdin.buffer
+    stream: IO[bytes] | gzip.GzipFile = raw
+    if isinstance(raw, io.BufferedReader) and raw.peek(2)[:2] == _GZIP_MAGIC:
+        stream = gzip.GzipFile(fileobj=raw, mode="rb")
+    name = Path(STDIN)
+    if fmt == "log":
+        read1 = getattr(stream, "read1", stream.read)
+        yield from _read_candump(read1, stats, name)
+        return
+    yield from _read_python_can(name, f".{fmt}", False, stats, by_class=True, stream=stream)
+
+
+_GZIP_MAGIC = b"\x1f\x8b"
 
 
 def _read_candump_file(path: Path, compressed: bool, stats: LogStats) -> Iterator[list[Frame]]:
@@ -170,30 +222,55 @@ class _CountSkippedLines(logging.Filter):
         return False
 
 
-def _open_python_can(path: Path, suffix: str, compressed: bool) -> MessageReader:
-    """python-can's reader of `path`. Text logs are opened here, as ASCII with any other byte read
-    as U+FFFD: python-can would decode them in the locale's encoding, and one byte invalid in it
-    ends the read, losing the frames decoded with it."""
+def _open_python_can(
+    path: Path,
+    suffix: str,
+    compressed: bool,
+    by_class: bool = False,
+    stream: IO[bytes] | gzip.GzipFile | None = None,
+) -> MessageReader:
+    """python-can's reader of `path` (or of `stream`, already open, when given). Text logs are
+    opened here, as ASCII with any other byte read as U+FFFD: python-can would decode them in the
+    locale's encoding, and one byte invalid in it ends the read, losing the frames decoded with
+    it. `by_class`: the reader is the format's own class, not the one python-can's `LogReader`
+    picks from the file name (the format was named by `--format`)."""
     import can
 
     text_readers = {".asc": can.ASCReader, ".trc": can.TRCReader, ".csv": can.CSVReader}
+    binary_readers = {".blf": can.BLFReader, ".db": can.SqliteReader, ".mf4": can.MF4Reader}
     if suffix not in text_readers:
-        return can.LogReader(str(path))
-    if compressed:  # the reader closes it
-        stream = gzip.open(path, "rt", encoding="ascii", errors="replace")  # noqa: SIM115
+        binary: MessageReader
+        if stream is not None:
+            binary = binary_readers[suffix](stream)
+        elif by_class and not compressed:
+            binary = binary_readers[suffix](str(path))
+        else:
+            binary = can.LogReader(str(path))
+        return binary
+    if stream is not None:
+        text: IO[str] = io.TextIOWrapper(stream, encoding="ascii", errors="replace")
+    elif compressed:  # the reader closes it
+        text = gzip.open(path, "rt", encoding="ascii", errors="replace")  # noqa: SIM115
     else:
-        stream = path.open(encoding="ascii", errors="replace")
+        text = path.open(encoding="ascii", errors="replace")
     try:
-        reader: MessageReader = text_readers[suffix](stream)
+        reader: MessageReader = text_readers[suffix](text)
     except BaseException:
-        stream.close()
+        text.close()
         raise
     return reader
 
 
-def _read_python_can(path: Path, suffix: str, compressed: bool, stats: LogStats) -> Iterator[list[Frame]]:
+def _read_python_can(
+    path: Path,
+    suffix: str,
+    compressed: bool,
+    stats: LogStats,
+    by_class: bool = False,
+    stream: IO[bytes] | gzip.GzipFile | None = None,
+) -> Iterator[list[Frame]]:
     try:
-        reader = _open_python_can(path, suffix, compressed)
+        reader = _open_python_can(path, suffix, compressed, by_class, stream)
     except Exception as exc:  # python-can raises ValueError, OSError, struct.error, ... for bad files
         raise LogFormatError(f"{path}: cannot open as a log ({exc})") from None
     block: list[Frame] = []

@@ -94,12 +94,37 @@ class ReplayResult:
             "adapt_periods": est.adapt_periods,
             "rejected": codec.rejection_counts(),
             "trust": self.trust(),
+            "inputs_never_seen": self.compensator.codec.inputs_never_seen(),
+            "messages_never_seen": self.compensator.codec.messages_never_seen(),
+            "mapped_frames": self.mapped_frames(),
             "malformed_lines": self.stats.malformed,
             "skipped_frames": self.stats.skipped,
             "read_error": self.stats.error or None,
             "schedule_jumps": self.schedule_jumps,
             "elapsed_s": self.elapsed_s,
         }
+
+    def mapped_frames(self) -> int:
+        """Frames whose identifier the mapping reads (accepted or rejected)."""
+        codec = self.compensator.codec
+        return sum(codec.received(rx) for rx in codec.rx.values())
+
+    def missing_data(self) -> list[str]:
+        """What the log never delivered, one sentence each (empty when every input arrived):
+        no mapped frame at all, or the required inputs of which no frame was accepted."""
+        codec = self.compensator.codec
+        if self.stats.frames and not self.mapped_frames():
+            ids = ", ".join(f"0x{rx.arbitration_id:X}" for rx in codec.rx.values())
+            dbc = self.compensator.config.contract.dbc.name
+            return [
+                f"{self.log}: none of its {self.stats.frames} frames has an identifier the mapping "
+                f"reads ({ids}, from {dbc}): another vehicle's log, or another bus's?"
+            ]
+        never = codec.inputs_never_seen()
+        if not never:
+            return []
+        listed = ", ".join(f"{quantity} ({message})" for quantity, message in never.items())
+        return [f"{self.log}: inputs never arrived (no frame accepted): {listed}"]
 
     def trust(self) -> dict[str, Any]:
         """The trust boundary's episode counters (TQC_3) and the latest fault's check."""
@@ -121,13 +146,19 @@ class ReplayResult:
 
 
 def run_replay(
-    config: Config, log: str | Path, out_dir: Path | None = None, record: bool = False
+    config: Config,
+    log: str | Path,
+    out_dir: Path | None = None,
+    record: bool = False,
+    fmt: str | None = None,
 ) -> ReplayResult:
     """Replay `log` through a fresh compensator built from `config`.
 
     With `out_dir`, writes `trajectory.csv` and `output.log` (the output frames, candump -L)
-    there; `record` keeps the trajectory in memory without writing it. Raises `LogFormatError`
-    for a log that could not be read up to a single frame.
+    there; `record` keeps the trajectory in memory without writing it. `fmt`: the log's format
+    (`logs.LOG_FORMATS`) when its suffix does not say it, or for standard input (`log` "-").
+    Raises `LogFormatError` for a log that could not be read up to a single frame, or of which
+    over half the lines are malformed.
     """
     stream: IO[str] | None = None
     if out_dir is not None:
@@ -143,7 +174,7 @@ def run_replay(
             comp.loop.attach_recorder()
         stats = LogStats()
         start = time.perf_counter()
-        blocks = _with_progress(read_frame_blocks(log, stats), stats)
+        blocks = _with_progress(read_frame_blocks(log, stats, fmt), stats)
         try:
             jumps = replay_frames(comp.loop, itertools.chain.from_iterable(blocks))
         finally:
@@ -154,6 +185,7 @@ def run_replay(
             stream.close()
     if stats.error and not stats.frames:
         raise LogFormatError(stats.error)
+    stats.check_not_mostly_malformed(log)
     result = ReplayResult(str(log), comp, stats, elapsed, jumps)
     if out_dir is not None and isinstance(comp.loop, RecordingLoop):
         path = out_dir / "trajectory.csv"

@@ -63,6 +63,74 @@ def test_decode_table_output_and_bad_log() -> None:
     assert "no such log file" in result.stderr
 
 
+def test_decode_frames_per_message_and_the_messages_never_seen(tmp_path, capsys) -> None:
+    """`timeouts` 0 for a message never seen would hide it: the table counts frames and says so."""
+    path = tmp_path / "no_tcu.log"
+    path.write_text("".join(line for line in SAMPLE.read_text().splitlines(True) if " 120#" not in line))
+    assert main(["dbc", "decode", str(path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["messages"]["TCU_1"]["frames"] == 0
+    assert report["messages"]["ABS_1"]["frames"] == report["messages"]["ABS_1"]["accepted"] + 10
+    assert main(["dbc", "decode", str(path)]) == 0
+    (row,) = [line for line in capsys.readouterr().out.splitlines() if line.split()[:1] == ["TCU_1"]]
+    assert row.endswith("never seen")
+
+
+def _signal_lines(capsys, *args: str) -> tuple[list[str], str]:
+    assert main(["dbc", "decode", str(SAMPLE), *args]) == 0
+    captured = capsys.readouterr()
+    return captured.out.splitlines(), captured.err
+
+
+def test_decode_chosen_signals_with_any_dbc(capsys) -> None:
+    """`--signals`: one line per frame of a message that has one, with those signals only."""
+    lines, err = _signal_lines(capsys, "--signals", "EngSpeed", "MOT_1.MotSpeed")
+    messages = {line.split(" :: ")[1].split("(")[0] for line in lines}
+    assert messages == {"ENG_1", "MOT_1"}
+    eng = next(line for line in lines if ":: ENG_1(" in line)
+    assert re.search(r":: ENG_1\(EngSpeed: [-0-9.]+ rpm\)$", eng), eng
+    assert all(re.search(r":: MOT_1\(MotSpeed: [-0-9.]+ rpm\)$", line) for line in lines if "MOT_1" in line)
+    # every ENG_1 and MOT_1 frame of the log (the ENG_1 frames cut short included), nothing else
+    stats = LogStats()
+    wanted = sum(1 for _, key, _ in read_frames(SAMPLE, stats) if key in (0x100, 0x110))
+    assert len(lines) == wanted
+    assert "verdicts: unchecked" in err and "--config" not in err
+    assert main(["dbc", "decode", str(SAMPLE), "--signals", "NoSuchSignal"]) == 2
+    assert "NoSuchSignal" in capsys.readouterr().err
+
+
+def test_decode_with_a_dbc_and_a_configuration_gives_each_frame_the_codecs_verdict(capsys) -> None:
+    dbc = ROOT / "dbc" / "torquecomp_p2.dbc"
+    lines, err = _signal_lines(capsys, "--dbc", str(dbc), "--config", str(ROOT / "dbc" / "torquecomp.toml"))
+    inputs = {"ENG_1", "ENG_2", "MOT_1", "TCU_1", "ABS_1", "HCU_1"}  # what the mapping reads
+    verdicts: dict[str, int] = {}
+    for line in lines:
+        match = re.search(r"\[(\w+)\]$", line)
+        message = line.split(" :: ")[1].split("(")[0].split(":")[0]
+        assert bool(match) == (message in inputs), line  # the flood's frames of other IDs: unchecked
+        if match:
+            verdicts[match[1]] = verdicts.get(match[1], 0) + 1
+    assert verdicts["checksum"] == 10 and verdicts["counter"] == 5  # as the codec's table counts them
+    abs_rejected = [line for line in lines if ":: ABS_1(" in line and line.endswith("[checksum]")]
+    assert len(abs_rejected) == 10 and all(
+        5.0 <= float(line[1:].split(")")[0]) % 100 <= 5.2 for line in abs_rejected
+    )
+    assert "verdicts: accepted " in err and "checksum 10" in err
+    # without --config: decoded alike, no verdict
+    plain, _ = _signal_lines(capsys, "--dbc", str(dbc))
+    assert len(plain) == len(lines) and all(not line.endswith("]") for line in plain)
+    assert sum(verdicts.values()) == sum(1 for line in plain if line.split(" :: ")[1].split("(")[0] in inputs)
+
+
+def test_decode_signals_as_json_lines(capsys) -> None:
+    lines, _ = _signal_lines(capsys, "--signals", "HCU_1.EngClutchState", "--json")
+    rows = [json.loads(line) for line in lines]
+    assert rows and {row["message"] for row in rows} == {"HCU_1"}
+    assert all(set(row["signals"]) == {"EngClutchState"} for row in rows)
+    assert {type(row["signals"]["EngClutchState"]) for row in rows} == {int}  # numbers, not names
+    assert rows[0]["id"] == 0x140 and rows[0]["verdict"] == "unchecked"
+
+
 _HEADER = re.compile(r"^# <torquecomp-generated (\S+)(?: ([^ #>]+))?(?: #\d+)?>$")
 
 

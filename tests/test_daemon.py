@@ -24,7 +24,7 @@ import pytest
 
 from firmware_py import realtime
 from firmware_py.buslink import BusLink
-from firmware_py.config import load_config, replace_bus
+from firmware_py.config import load_config, replace_bus, replace_dbc
 from firmware_py.daemon import Daemon
 from firmware_py.notify import Notifier
 from firmware_py.persistence import load_state, save_state
@@ -644,3 +644,22 @@ def test_a_trust_episode_is_logged_once(tmp_path, caplog, build_frame) -> None:
     assert len(lines) == 1 and lines[0].startswith("trust: COUNTER_TWO_SENDERS (ENG_1)"), lines
     assert daemon.comp.estimator.reason == EstReason.INPUT_CONFLICT
     assert daemon.comp.codec.monitor.conflict_events == 1
+
+
+def test_dbc_given_on_the_command_line_survives_a_reload(tmp_path, caplog) -> None:
+    """`run --dbc FILE --no-strict`: the file's contract.dbc is read neither at start nor on SIGHUP."""
+    path = daemon_config(tmp_path, f"tc-{os.getpid()}-dbcreload")
+    own = tmp_path / "own.dbc"
+    own.write_bytes(DBC.read_bytes())
+    daemon = Daemon(replace_dbc(load_config(path), own, False), persist=False, config_path=path,
+                    dbc_override=(own, False))  # fmt: skip
+    text = path.read_text(encoding="utf-8")
+    path.write_text(text.replace(f'dbc = "{DBC}"', 'dbc = "gone.dbc"'), encoding="utf-8")
+    with caplog.at_level("INFO", logger="torquecomp"):
+        daemon.reload()
+    assert not any("reload refused" in r.getMessage() for r in caplog.records)
+    assert daemon.config.contract.dbc == own and daemon.config.contract.dbc_strict is False
+    plain = Daemon(daemon.config, persist=False, config_path=path)
+    with caplog.at_level("INFO", logger="torquecomp"):
+        plain.reload()  # without the override the file's (missing) DBC is read, and refused
+    assert any("reload refused" in r.getMessage() and "gone.dbc" in r.getMessage() for r in caplog.records)

@@ -298,10 +298,14 @@ def test_ctrl_c_during_a_replay_says_so_and_ends_the_progress_line(tmp_path, mon
 def test_ctrl_c_during_a_decode_says_so(tmp_path, monkeypatch, capsys) -> None:
     import firmware_py.commands.dbc as dbc
 
-    def interrupted(path: object, stats: LogStats):
+    def interrupted(path: object, stats: LogStats, fmt: str | None = None):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(dbc, "read_frames", interrupted)
     assert main(["dbc", "decode", str(tmp_path / "x.log")]) == 130
     err = capsys.readouterr().err
     assert "interrupted" in err and "x.log" in err
+    # and the signal-by-signal view
+    assert main(["dbc", "decode", str(tmp_path / "y.log"), "--signals", "EngSpeed"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "y.log" in err

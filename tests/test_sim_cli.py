@@ -357,7 +357,7 @@ def test_simulator_help_names_the_attacker(capsys: pytest.CaptureFixture[str]) -
 @pytest.mark.parametrize(
     ("args", "error"),
     [
-        (["attack"], "the following arguments are required: --interface"),
+        (["attack"], "the following arguments are required: -i/--interface"),
         (["attack", "--interface", "virtual", "--message", "NOPE"], "--message 'NOPE': not in"),
         (["attack", "--interface", "virtual", "--rate", "0"], "--rate must lie in (0, 100]"),
         (["attack", "--interface", "virtual", "--scenario", "paper"], "unrecognized arguments: --scenario"),

@@ -107,12 +107,23 @@ def add_parser(sub: Any) -> None:
         "plot",
         help="figures like the paper's Figs. 2-8 from a replay or bench output folder (needs matplotlib)",
         description="Draw the paper's Figs. 2-8 (speeds, torques, enlarged speeds, C^, C^ error, nominal vs "
-        "estimated engine net torque, estimator state) from DIR/trajectory.csv, with DIR/truth.csv "
-        "(vcan-sim --truth) when present.",
+        "estimated engine net torque, estimator state) from DIR/trajectory.csv, with the truth "
+        "(vcan-sim --truth; DIR/truth.csv, or --truth FILE) when present.",
     )
     p.add_argument("dir", type=Path, metavar="DIR", help="folder with trajectory.csv (replay --out)")
+    p.add_argument(
+        "--truth",
+        type=Path,
+        metavar="FILE",
+        help="the simulator's truth file (vcan-sim --truth FILE; default: DIR/truth.csv when present)",
+    )
     p.add_argument("--out", type=Path, metavar="DIR2", help="write the figures into DIR2 (default: DIR)")
-    p.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="file format (default png)")
+    p.add_argument(
+        "--format",
+        choices=("png", "svg", "pdf"),
+        default="png",
+        help="file format: png (default), svg or pdf",
+    )
     p.add_argument("--dpi", type=_positive_int, default=120, help="resolution of raster files (default 120)")
     p.add_argument(
         "--time-offset",
@@ -210,8 +221,12 @@ def _read_c_true(folder: Path) -> tuple[float, str] | None:
     return None
 
 
-def load_run(folder: Path, time_offset: float | None, final_drive_ratio: float) -> RunData:
-    """Read DIR's trajectory (and truth, and a bench c_true) and align their times."""
+def load_run(
+    folder: Path, time_offset: float | None, final_drive_ratio: float, truth_path: Path | None = None
+) -> RunData:
+    """Read DIR's trajectory (and truth, and a bench c_true) and align their times.
+
+    `truth_path`: the truth file (`vcan-sim --truth`) when it is not DIR/truth.csv; named, it must exist."""
     if not folder.exists():
         raise TorquecompError(f"{folder}: no such folder")
     if not folder.is_dir():
@@ -221,7 +236,9 @@ def load_run(folder: Path, time_offset: float | None, final_drive_ratio: float) 
         raise TorquecompError(f"{folder}: no trajectory.csv (`torquecomp replay LOG --out DIR` writes one)")
     traj = read_columns(traj_path, TRAJECTORY_REQUIRED)
     t_log = traj["t_s"]
-    truth_path = folder / "truth.csv"
+    if truth_path is not None and not truth_path.is_file():
+        raise TorquecompError(f"{truth_path}: no such truth file (vcan-sim --truth FILE writes one)")
+    truth_path = truth_path or folder / "truth.csv"
     truth = read_columns(truth_path, TRUTH_REQUIRED, TRUTH_OPTIONAL) if truth_path.is_file() else None
     notes: list[str] = []
     if time_offset is None:
@@ -658,7 +675,7 @@ def _plot(args: argparse.Namespace) -> int:
         return 2
     del matplotlib
     final_drive = config_from(args).vehicle.final_drive_ratio
-    run = load_run(args.dir, args.time_offset, final_drive)
+    run = load_run(args.dir, args.time_offset, final_drive, args.truth)
     out: Path = args.out if args.out is not None else args.dir
     try:
         out.mkdir(parents=True, exist_ok=True)

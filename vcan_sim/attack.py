@@ -203,10 +203,21 @@ def _fail(message: str, status: int = 2) -> NoReturn:
 
 
 def _options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--interface", choices=("virtual", "socketcan"), required=True, help="the bus to join")
-    p.add_argument("--channel", default="vcan0", metavar="NAME", help="bus channel (default vcan0)")
+    p.add_argument(
+        "-i",
+        "--interface",
+        choices=("virtual", "socketcan"),
+        required=True,
+        help="the bus to join: virtual or socketcan",
+    )
+    p.add_argument("-c", "--channel", default="vcan0", metavar="NAME", help="bus channel (default vcan0)")
     p.add_argument("--message", default="ENG_1", metavar="NAME", help="the message attacked (default ENG_1)")
-    p.add_argument("--mode", choices=("spoof", "replay"), default="spoof")
+    p.add_argument(
+        "--mode",
+        choices=("spoof", "replay"),
+        default="spoof",
+        help="spoof (default: frames of its own) or replay (recorded frames sent again)",
+    )
     p.add_argument("--rate", type=float, default=1.0, metavar="X", help="spoof: X times the message's rate")
     p.add_argument(
         "--track-counter", action="store_true", help="spoof: the bus's alive counter + 1 (default: its own)"

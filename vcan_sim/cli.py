@@ -139,9 +139,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", default=None, metavar="FILE", help="candump -L log to write")
     p.add_argument("--truth", default=None, metavar="FILE.csv", help="true plant states at the frame rate")
     p.add_argument(
-        "--interface", choices=("virtual", "socketcan"), default=None, help="play live on this bus"
+        "-i",
+        "--interface",
+        choices=("virtual", "socketcan"),
+        default=None,
+        help="play live on this bus: virtual (python-can's, in-process) or socketcan",
     )
-    p.add_argument("--channel", default="vcan0", metavar="NAME", help="bus channel and log channel name")
+    p.add_argument(
+        "-c", "--channel", default="vcan0", metavar="NAME", help="bus channel and log channel name"
+    )
     p.add_argument("--epoch", type=int, default=DEFAULT_EPOCH_S, metavar="S", help="log time of t = 0, s")
     p.add_argument(
         "--dbc", default=None, metavar="FILE", help="bus contract to play (default: the installed one)"

@@ -9,13 +9,14 @@ import math
 import sys
 from typing import Any
 
-from ..codec import REJECTION_REASONS, FrameCodec
+from ..codec import REJECTION_REASONS, FrameCodec, load_dbc
 from ..config import Config
+from ..dbcdecode import UNCHECKED, DecodedFrame, SignalDecoder
 from ..errors import LogFormatError, TorquecompError
 from ..generated import GeneratedSource, source_of
 from ..logs import LogStats, read_frames
 from ..measurement import QUANTITY_UNITS
-from . import add_config_option, config_from
+from . import add_config_option, add_log_arguments, config_from
 
 
 def add_parser(sub: Any) -> None:
@@ -33,10 +34,29 @@ def add_parser(sub: Any) -> None:
     add_config_option(p)
     p.set_defaults(func=_check)
 
-    p = actions.add_parser("decode", help="decode a log's frames through the codec, with rejection counts")
+    p = actions.add_parser(
+        "decode",
+        help="decode a log: through the codec, with rejection counts; or with any DBC, signal by signal",
+        description="Without --dbc or --signals: every frame through the configured codec, then a "
+        "table of accepted and rejected frames per message and the decoded quantities' ranges. "
+        "With --dbc FILE (any DBC) or --signals: every frame of a message the DBC defines, decoded "
+        "as cantools decode does, one line each; with --config as well, the messages its mapping "
+        "reads also get the codec's validity checks, and each line says the verdict.",
+    )
+    add_log_arguments(p)
     add_config_option(p)
-    p.add_argument("log", metavar="LOG", help="CAN log: candump -L .log, .asc, .blf, .trc, .csv (.gz)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    p.add_argument(
+        "--signals",
+        nargs="+",
+        metavar="NAME",
+        help="decode only these signals (SIGNAL, or MESSAGE.SIGNAL); implies the signal-by-signal view",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="one JSON object instead of tables; in the signal-by-signal view one JSON object per "
+        "frame (JSON Lines), enumerated values as numbers",
+    )
     p.set_defaults(func=_decode)
 
     p = actions.add_parser(
@@ -91,11 +111,15 @@ def _check(args: argparse.Namespace) -> int:
     return 0
 
 
-def decode_log(config: Config, log: str) -> tuple[FrameCodec, LogStats, dict[str, list[float]]]:
-    """Run every frame of `log` through a fresh codec, checking timeouts at each frame's time.
+def decode_log(
+    config: Config, log: str, fmt: str | None = None
+) -> tuple[FrameCodec, LogStats, dict[str, list[float]]]:
+    """Run every frame of `log` (format `fmt` when its suffix does not say it, or for "-") through a
+    fresh codec, checking timeouts at each frame's time.
 
     Returns the codec (with its counts), the log statistics and, per quantity, [min, max, last].
-    Raises `LogFormatError` for a log that could not be read up to a single frame.
+    Raises `LogFormatError` for a log that could not be read up to a single frame, or of which over
+    half the lines are malformed.
     """
     codec = _codec(config)
     stats = LogStats()
@@ -103,7 +127,7 @@ def decode_log(config: Config, log: str) -> tuple[FrameCodec, LogStats, dict[str
     m = codec.measurement
     next_check = -math.inf
     period = config.loop.period_s
-    for t_s, key, data in read_frames(log, stats):
+    for t_s, key, data in read_frames(log, stats, fmt):
         if t_s >= next_check:
             codec.check_timeouts(t_s)
             next_check = t_s + period
@@ -115,6 +139,7 @@ def decode_log(config: Config, log: str) -> tuple[FrameCodec, LogStats, dict[str
                 _track(ranges["engine_torque_nominal_nm"], m.engine_torque_nominal_nm)
     if stats.error and not stats.frames:
         raise LogFormatError(stats.error)
+    stats.check_not_mostly_malformed(log)
     return codec, stats, ranges
 
 
@@ -127,9 +152,11 @@ def _track(row: list[float], value: float) -> None:
 
 
 def _decode(args: argparse.Namespace) -> int:
+    if args.dbc is not None or args.signals:
+        return _decode_signals(args)
     config = config_from(args)
     try:
-        codec, stats, ranges = decode_log(config, args.log)
+        codec, stats, ranges = decode_log(config, args.log, args.format)
     except KeyboardInterrupt:
         print(f"torquecomp dbc: interrupted: {args.log} not decoded to its end", file=sys.stderr)
         return 130
@@ -159,14 +186,78 @@ def _decode(args: argparse.Namespace) -> int:
     )
     if stats.error:
         print(f"warning: {stats.error}")
-    header = ["message", "accepted", *REJECTION_REASONS, "counter_skips", "timeouts"]
+    header = ["message", "frames", "accepted", *REJECTION_REASONS, "counter_skips", "timeouts"]
     print("  ".join(f"{h:>9}" for h in header))
     for name, row in codec.per_message().items():
-        print("  ".join([f"{name:>9}", *(f"{row[h]:>9}" for h in header[1:])]))
+        never = "  never seen" if not row["frames"] else ""
+        print("  ".join([f"{name:>9}", *(f"{row[h]:>9}" for h in header[1:])]) + never)
     print("decoded values (SI): quantity  min  max  last")
     for q, r in report["quantities"].items():
         print(f"  {q:<28} {r['min']:>12.4f} {r['max']:>12.4f} {r['last']:>12.4f}  {QUANTITY_UNITS[q]}")
     return 0
+
+
+def _decode_signals(args: argparse.Namespace) -> int:
+    """`dbc decode --dbc FILE` / `--signals`: every frame of a DBC message, one line each."""
+    config = config_from(args)
+    dbc = load_dbc(config.contract.dbc, strict=config.contract.dbc_strict)
+    # the checks only where a configuration was named: the shipped mapping fits the shipped DBC only
+    codec = FrameCodec.from_contract(config.contract, config.vehicle) if args.config else None
+    decoder = SignalDecoder(
+        dbc, args.signals or (), codec, choices=not args.json, period_s=config.loop.period_s
+    )
+    stats = LogStats()
+    try:
+        for t_s, key, data in read_frames(args.log, stats, args.format):
+            frame = decoder.decode(t_s, key, data)
+            if frame is not None:
+                print(_frame_json(frame) if args.json else _frame_line(frame))
+    except KeyboardInterrupt:
+        print(f"torquecomp dbc: interrupted: {args.log} not decoded to its end", file=sys.stderr)
+        return 130
+    if stats.error and not stats.frames:
+        raise LogFormatError(stats.error)
+    stats.check_not_mostly_malformed(args.log)
+    counts = decoder.counts
+    verdicts = ", ".join(f"{k} {v}" for k, v in sorted(counts.verdicts.items()))
+    print(
+        f"{args.log}: {stats.frames} frames, {counts.decoded} decoded, {counts.unknown_id} with IDs "
+        f"{config.contract.dbc.name} lacks, {counts.undecodable} undecodable, {stats.malformed} "
+        f"malformed lines; verdicts: {verdicts or 'none'}",
+        file=sys.stderr,
+    )
+    if stats.error:
+        print(f"torquecomp dbc: warning: {stats.error}", file=sys.stderr)
+    return 0
+
+
+def _frame_line(frame: DecodedFrame) -> str:
+    ident = f"{frame.arbitration_id:08X}" if frame.is_extended else f"{frame.arbitration_id:03X}"
+    head = f"({frame.t_s:.6f}) {ident}#{frame.data.hex().upper()} :: {frame.message}"
+    if frame.error:
+        return f"{head}: cannot decode: {frame.error}"
+    values = ", ".join(
+        f"{name}: {value}{' ' + frame.units[name] if frame.units.get(name) else ''}"
+        for name, value in frame.signals.items()
+    )
+    verdict = "" if frame.verdict == UNCHECKED else f" [{frame.verdict}]"
+    return f"{head}({values}){verdict}"
+
+
+def _frame_json(frame: DecodedFrame) -> str:
+    return json.dumps(
+        {
+            "t_s": frame.t_s,
+            "id": frame.arbitration_id,
+            "extended": frame.is_extended,
+            "data": frame.data.hex().upper(),
+            "message": frame.message,
+            "signals": {k: (v if isinstance(v, int | float) else str(v)) for k, v in frame.signals.items()},
+            "verdict": frame.verdict,
+            "error": frame.error or None,
+        },
+        allow_nan=False,
+    )
 
 
 def generated_code(codec: FrameCodec, message: str | None = None) -> list[tuple[GeneratedSource, Any]]:

@@ -8,9 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..laws import LAWS
 from ..replay import run_replay
 from ..wiring import with_estimator_overrides
-from . import add_config_option, config_from
+from . import add_config_option, add_log_arguments, config_from
 
 
 def add_parser(sub: Any) -> None:
@@ -21,9 +22,14 @@ def add_parser(sub: Any) -> None:
         description="Replay a CAN log (candump -L .log, .asc, .blf, .trc, .csv, optionally "
         ".gz) through the same loop the daemon runs, on the log's timestamps.",
     )
-    p.add_argument("log", metavar="LOG", help="the log file; its format is chosen by its suffix")
+    add_log_arguments(p)
     add_config_option(p)
-    p.add_argument("--law", metavar="NAME", help="adaptive law (`paper` = the paper's law as published)")
+    p.add_argument(
+        "--law",
+        metavar="NAME",
+        help=f"adaptive law, one of: {', '.join(sorted(LAWS))} (paper: the paper's law as published; "
+        "default: the configuration's estimator.law)",
+    )
     p.add_argument("--c0", type=float, metavar="X", help="initial C^ (default: the configuration's c0)")
     p.add_argument(
         "--out",
@@ -33,13 +39,19 @@ def add_parser(sub: Any) -> None:
         "(the output frames, candump -L) into DIR",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object with the summary on stdout")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit 2 when a required input never arrived or no frame of the log is mapped "
+        "(without it: a warning on stderr)",
+    )
     p.set_defaults(func=_replay)
 
 
 def _replay(args: argparse.Namespace) -> int:
     config = with_estimator_overrides(config_from(args), args.law, args.c0)
     try:
-        result = run_replay(config, args.log, args.out)
+        result = run_replay(config, args.log, args.out, fmt=args.format)
     except KeyboardInterrupt:
         out = f"; {args.out} holds a partial output.log" if args.out else ""
         print(f"torquecomp replay: interrupted: {args.log} not replayed to its end{out}", file=sys.stderr)
@@ -61,4 +73,7 @@ def _replay(args: argparse.Namespace) -> int:
             print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'output.log'}")
     if summary["read_error"]:
         print(f"torquecomp replay: warning: {summary['read_error']}", file=sys.stderr)
-    return 0
+    missing = result.missing_data()
+    for line in missing:
+        print(f"torquecomp replay: {'error' if args.strict else 'warning'}: {line}", file=sys.stderr)
+    return 2 if missing and args.strict else 0

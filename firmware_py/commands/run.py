@@ -6,7 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ..config import load_config, replace_bus
+from ..config import load_config, replace_bus, replace_dbc
+from . import add_dbc_option
 
 
 def add_parser(sub: Any) -> None:
@@ -19,9 +20,10 @@ def add_parser(sub: Any) -> None:
         "notify protocol (READY, WATCHDOG, STATUS) when $NOTIFY_SOCKET is set.",
     )
     p.add_argument("--config", required=True, type=Path, metavar="FILE", help="configuration file (TOML)")
-    p.add_argument("--interface", help="python-can interface (overrides [bus] interface)")
-    p.add_argument("--channel", help="bus channel, e.g. can0 or vcan0 (overrides [bus] channel)")
-    p.add_argument("--bitrate", type=int, help="bit rate, bit/s (overrides [bus] bitrate)")
+    add_dbc_option(p)
+    p.add_argument("-i", "--interface", help="python-can interface (overrides [bus] interface)")
+    p.add_argument("-c", "--channel", help="bus channel, e.g. can0 or vcan0 (overrides [bus] channel)")
+    p.add_argument("-b", "--bitrate", type=int, help="bit rate, bit/s (overrides [bus] bitrate)")
     p.add_argument(
         "--duration",
         type=float,
@@ -29,7 +31,12 @@ def add_parser(sub: Any) -> None:
         metavar="S",
         help="stop after S seconds (for benches and tests; default: run until signalled)",
     )
-    p.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p.add_argument(
+        "--log-level",
+        default="INFO",
+        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+        help="the lowest level logged: DEBUG, INFO (default), WARNING or ERROR",
+    )
     p.set_defaults(func=_run)
 
 
@@ -40,6 +47,9 @@ def _run(args: argparse.Namespace) -> int:
     configure_logging(args.log_level)
     overrides = {"interface": args.interface, "channel": args.channel, "bitrate": args.bitrate}
     config = replace_bus(load_config(args.config), **overrides)
-    daemon = Daemon(config, config_path=args.config, bus_overrides=overrides)
+    config = replace_dbc(config, args.dbc, args.dbc_strict)
+    daemon = Daemon(
+        config, config_path=args.config, bus_overrides=overrides, dbc_override=(args.dbc, args.dbc_strict)
+    )
     daemon.install_signal_handlers()
     return daemon.run(duration_s=args.duration if args.duration is not None else float("inf"))

@@ -15,6 +15,7 @@ from typing import Any
 
 from firmware_py.commands import add_config_option, config_from
 from firmware_py.errors import CommandUnavailable
+from firmware_py.laws import LAWS
 
 
 def add_parser(sub: Any) -> None:
@@ -79,8 +80,16 @@ def add_parser(sub: Any) -> None:
 
     p = actions.add_parser("hil", help="simulator and daemon over a real-time bus: latency, jitter, drops")
     add_config_option(p)
-    p.add_argument("--interface", choices=("virtual", "socketcan"), default="virtual")
-    p.add_argument("--channel", default="torquecomp-hil", metavar="NAME", help="bus channel (e.g. vcan0)")
+    p.add_argument(
+        "-i",
+        "--interface",
+        choices=("virtual", "socketcan"),
+        default="virtual",
+        help="the bus: virtual (default, python-can's in-process bus) or socketcan",
+    )
+    p.add_argument(
+        "-c", "--channel", default="torquecomp-hil", metavar="NAME", help="bus channel (e.g. vcan0)"
+    )
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument(
         "--out",
@@ -88,7 +97,12 @@ def add_parser(sub: Any) -> None:
         metavar="DIR",
         help="write trajectory.csv, truth.csv and bench.json there (for `torquecomp plot DIR`)",
     )
-    p.add_argument("--scenario", default="paper", help="simulator scenario (default paper)")
+    p.add_argument(
+        "--scenario",
+        default="paper",
+        metavar="NAME",
+        help=f"simulator scenario, one of: {_scenarios()} (default paper)",
+    )
     p.add_argument("--c-true", type=float, default=0.77, metavar="X", help="true C (default 0.77)")
     p.add_argument("--c0", type=float, default=1.0, metavar="X", help="initial C^ (default 1.0)")
     p.add_argument("--seed", type=int, default=1)
@@ -113,7 +127,12 @@ def add_parser(sub: Any) -> None:
         "decompose", help="a production run's error, with chosen inputs swapped for the plant's values"
     )
     add_config_option(p)
-    p.add_argument("--scenario", default="wltc", help="simulator scenario (default wltc)")
+    p.add_argument(
+        "--scenario",
+        default="wltc",
+        metavar="NAME",
+        help=f"simulator scenario, one of: {_scenarios()} (default wltc)",
+    )
     p.add_argument("--c-true", type=float, default=0.9, metavar="X", help="true C at the start (default 0.9)")
     p.add_argument(
         "--c-end", type=float, metavar="X", help="true C at the end (an ageing run; default constant)"
@@ -121,7 +140,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--c0", type=float, default=1.0, metavar="X", help="initial C^ (default 1.0)")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--duration", type=float, metavar="S", help="run length, s (default: the scenario's)")
-    p.add_argument("--law", help="adaptive law (default: the default law)")
+    p.add_argument(
+        "--law",
+        metavar="NAME",
+        help=f"adaptive law, one of: {', '.join(sorted(LAWS))} (default: the configuration's)",
+    )
     p.add_argument(
         "--swap",
         action="append",
@@ -139,7 +162,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--frames", type=int, default=60_000, metavar="N", help="frames replayed (default 60000)")
     p.add_argument("--runs", type=int, default=3, metavar="N", help="repetitions (default 3)")
     p.add_argument(
-        "--mode", choices=("replay", "decode"), default="replay", help="whole loop, or decoding only"
+        "--mode",
+        choices=("replay", "decode"),
+        default="replay",
+        help="replay (whole loop) or decode (decoding only)",
     )
     p.add_argument(
         "--tree", type=Path, metavar="DIR", help="measure another checkout's code (e.g. a git worktree)"
@@ -178,6 +204,13 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--results", type=Path, default=Path("results"), metavar="DIR")
     p.add_argument("--readme", type=Path, default=Path("README.md"), metavar="FILE")
     p.set_defaults(func=_report)
+
+
+def _scenarios() -> str:
+    """The simulator's scenarios, for a help text."""
+    from vcan_sim.scenarios import SCENARIOS
+
+    return ", ".join(SCENARIOS)
 
 
 def _skew_ppm(text: str) -> float:
