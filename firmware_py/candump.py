@@ -11,12 +11,14 @@ line; what is left is mostly making each frame's Python objects (a float, an int
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
-from .codec import EXTENDED_FLAG
+from .layout import EXTENDED_FLAG
 
 _CAN_ERR_FLAG = 0x2000_0000  # SocketCAN's error-frame bit of a 29-bit ID
 _EXT_ID_MASK = 0x1FFF_FFFF
@@ -84,13 +86,33 @@ def parse_line(line: str) -> Frame | None:
 
 
 class LineCounts(Protocol):
-    """Where `parse_block` books the lines it read, the malformed ones (and the first one's number)
-    and the skipped frames (`logs.LogStats` is one)."""
+    """Where `parse_block` books the lines it read, the malformed ones (and the first one's number),
+    the skipped frames and those of another channel (`logs.LogStats` is one)."""
 
     lines: int
     malformed: int
     first_malformed_line: int
     skipped: int
+    other_channel: int
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelFilter:
+    """Which channel of a multi-bus log each frame is read from: `by_key` (frame key -> channel)
+    for the messages that name their bus, `default` for every other frame ("": any channel)."""
+
+    default: str = ""
+    by_key: Mapping[int, str] = field(default_factory=dict)
+
+    def wants(self, key: int, channel: str) -> bool:
+        """Whether a frame of `key` logged on `channel` is read."""
+        required = self.by_key.get(key, self.default)
+        return not required or channel == required
+
+
+def channel_of(line: str) -> str:
+    """The channel field of a stripped candump -L line that `parse_line` accepted."""
+    return line[line.find(")") + 1 :].split(None, 1)[0]
 
 
 # byte -> hex digit value, 255 for a byte that is not one
@@ -133,18 +155,20 @@ def _gather(a: _Bytes, starts: _Ints, width: int) -> _Bytes:
     return rows
 
 
-def parse_block(block: bytes, counts: LineCounts) -> list[Frame]:
+def parse_block(block: bytes, counts: LineCounts, channels: ChannelFilter | None = None) -> list[Frame]:
     """The frames of `block`, whole lines (a missing last line end is supplied), in order.
 
     Lines end as a text file's do: LF, CRLF or a lone CR. They are numbered on from
     `counts.lines`; the block's lines, malformed lines and skipped frames are added to `counts`.
+    With `channels`, a frame the filter does not want is left out and counted in
+    `counts.other_channel` (those blocks are parsed line by line: a multi-bus log reads slower).
     """
     first_line = counts.lines + 1
     block = block.replace(b"\r\n", b"\n")
     if block and block[-1:] not in (b"\n", b"\r"):
         block += b"\n"
-    if b"\r" in block:  # a lone CR ends a line too: per line, as text
-        return _parse_text(block, first_line, counts)
+    if b"\r" in block or channels is not None:  # a lone CR ends a line too: per line, as text
+        return _parse_text(block, first_line, counts, channels)
     a = np.frombuffer(block, dtype=np.uint8)
     ends = np.flatnonzero(a == _NL).astype(np.int64)
     n = len(ends)
@@ -233,7 +257,9 @@ def _timestamps(chars: _Bytes) -> npt.NDArray[np.float64]:
     return parsed
 
 
-def _take(line: str, number: int, counts: LineCounts, frames: list[Frame]) -> None:
+def _take(
+    line: str, number: int, counts: LineCounts, frames: list[Frame], channels: ChannelFilter | None = None
+) -> None:
     """One raw line, number `number`, through `parse_line`: its frame appended, or it counted."""
     line = line.strip()
     if not line:
@@ -245,15 +271,19 @@ def _take(line: str, number: int, counts: LineCounts, frames: list[Frame]) -> No
             counts.first_malformed_line = number
     elif frame is SKIP:
         counts.skipped += 1
+    elif channels is not None and not channels.wants(frame[1], channel_of(line)):
+        counts.other_channel += 1
     else:
         frames.append(frame)
 
 
-def _parse_text(block: bytes, first_line: int, counts: LineCounts) -> list[Frame]:
-    """A block with lone carriage returns, line by line as a text file reads it."""
+def _parse_text(
+    block: bytes, first_line: int, counts: LineCounts, channels: ChannelFilter | None = None
+) -> list[Frame]:
+    """A block line by line as a text file reads it (lone carriage returns end lines too)."""
     lines = block.decode("ascii", "replace").replace("\r", "\n").split("\n")[:-1]  # CRLF is LF by now
     counts.lines += len(lines)
     frames: list[Frame] = []
     for number, line in enumerate(lines, first_line):
-        _take(line, number, counts, frames)
+        _take(line, number, counts, frames, channels)
     return frames

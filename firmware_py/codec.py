@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from .candump import ChannelFilter
 from .codegen import compile_decoder, compile_encoder, compile_timeout_check
 from .config import ContractConfig, MessageRule, SignalRef
 from .dbcload import load_dbc as load_dbc  # re-exported: where the codec loads its DBC
@@ -540,6 +541,15 @@ class FrameCodec:
         (none arrived, or every one was rejected): the estimator never had a value of it. In the
         order of the mapping."""
         return {field.quantity: rx.name for rx in self._rx_list if rx.accepted == 0 for field in rx.fields}
+
+    def channel_filter(self, default: str = "") -> ChannelFilter | None:
+        """The channel filter for a multi-bus log: each input message on the channel its rule names
+        (`MessageRule.channel`), every other frame on `default` ("": any); None when neither says
+        anything, so that a log is read without one."""
+        by_key = {rx.key: rx.channel for rx in self._reported if rx.channel}
+        if not by_key and not default:
+            return None
+        return ChannelFilter(default, by_key)
 
     def restart_inputs(self) -> None:
         """Forget every message's timing, as after receive times that jumped back: each is stale

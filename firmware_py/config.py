@@ -125,6 +125,10 @@ class MessageRule:
     cycle_time_s: float = 0.0
     #: SecOC data ID of an authenticated message (0-65535); -1: its arbitration ID's low 16 bits.
     data_id: int = -1
+    #: The bus the message is read on, as a multi-bus log names its channel (candump's can0,
+    #: python-can's channel); "": any. A frame of its ID logged on another channel is not read.
+    #: The daemon reads one bus: a channel other than [bus] channel is refused there.
+    channel: str = ""
 
     def __post_init__(self) -> None:
         if not -1 <= self.data_id <= 0xFFFF:

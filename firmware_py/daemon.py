@@ -33,7 +33,7 @@ from typing import Any
 from . import logsetup
 from .buslink import BusLink
 from .config import Config, load_config, replace_bus, replace_dbc
-from .errors import TorquecompError
+from .errors import ConfigError, TorquecompError
 from .loop import CompensatorLoop, NullSink, Schedule
 from .notify import Notifier
 from .persistence import remove_stale_temporaries
@@ -104,9 +104,21 @@ class Daemon:
     def _build(self, config: Config) -> Compensator:
         # the signed outputs' freshness starts at the wall clock in µs: above every value sent
         # before a restart or a reload (one per frame, at most one frame per µs)
-        return build_compensator(
+        comp = build_compensator(
             config, NullSink(), loop_class=self.loop_class, freshness_start=max(1, time.time_ns() // 1000)
         )
+        elsewhere = {
+            rx.name: rx.channel for rx in comp.codec.rx.values() if rx.channel not in ("", config.bus.channel)
+        }
+        if elsewhere:  # one bus is read: those messages would never arrive
+            name, channel = next(iter(elsewhere.items()))
+            raise ConfigError(
+                str(config.source),
+                f"contract.messages.{name}.channel",
+                f"{channel!r}, not the bus the daemon reads ({config.bus.channel!r})",
+                "every input on [bus] channel (a message's channel selects a multi-bus log's frames)",
+            )
+        return comp
 
     # -- state ----------------------------------------------------------------------------------------
 

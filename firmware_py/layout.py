@@ -212,6 +212,7 @@ class RxMessage:
     __slots__ = (
         "accepted",
         "arbitration_id",
+        "channel",
         "check",
         "check_checksum",
         "check_counter",
@@ -267,6 +268,8 @@ class RxMessage:
         self.name: str = message.name
         self.arbitration_id: int = message.frame_id
         self.is_extended: bool = bool(message.is_extended_frame)
+        #: The log channel it is read on ("": any; `MessageRule.channel`).
+        self.channel: str = rule.channel
         self.key = key_of(self.arbitration_id, self.is_extended)
         self.length: int = message.length
         self.cycle_s = cycle_s

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
-from .candump import MAX_TIMESTAMP_S, Frame, parse_block
+from .candump import MAX_TIMESTAMP_S, ChannelFilter, Frame, parse_block
 from .codec import EXTENDED_FLAG
 from .errors import LogFormatError
 
@@ -49,6 +49,8 @@ class LogStats:
     lines: int = 0
     malformed: int = 0
     skipped: int = 0
+    #: Frames left out because they were logged on another channel than the one read (`channels`).
+    other_channel: int = 0
     error: str = ""
     first_malformed_line: int = 0
     #: Size of the file, and the bytes of it read so far (text logs only): for progress bars.
@@ -82,19 +84,26 @@ STDIN = "-"
 _FILE_ONLY_FORMATS = ("db", "mf4")
 
 
-def read_frames(path: str | Path, stats: LogStats, fmt: str | None = None) -> Iterator[Frame]:
+def read_frames(
+    path: str | Path, stats: LogStats, fmt: str | None = None, channels: ChannelFilter | None = None
+) -> Iterator[Frame]:
     """Every data frame ``(t_s, key, data)`` of the log at `path`, in order.
 
     Raises `LogFormatError` at once for a missing file or an unknown suffix.
     """
-    return itertools.chain.from_iterable(read_frame_blocks(path, stats, fmt))
+    return itertools.chain.from_iterable(read_frame_blocks(path, stats, fmt, channels))
 
 
-def read_frame_blocks(path: str | Path, stats: LogStats, fmt: str | None = None) -> Iterator[list[Frame]]:
+def read_frame_blocks(
+    path: str | Path, stats: LogStats, fmt: str | None = None, channels: ChannelFilter | None = None
+) -> Iterator[list[Frame]]:
     """The frames of `read_frames` in consecutive lists (a block of the file each, never empty).
 
     `fmt` (one of `LOG_FORMATS`) overrides the format the suffix names; `path` `STDIN` reads
-    standard input in format `fmt`, gzip-compressed or not (told by its first bytes). Raises
+    standard input in format `fmt`, gzip-compressed or not (told by its first bytes). `channels`
+    keeps, of a multi-bus log, the frames logged on the channel each is read from (the others are
+    counted in `stats.other_channel`; python-can's readers give the channel as `str(msg.channel)`,
+    "" when the format has none). Raises
     `LogFormatError` at once for a missing file, an unknown suffix or format, or standard input
     without a format.
     """
@@ -105,7 +114,7 @@ def read_frame_blocks(path: str | Path, stats: LogStats, fmt: str | None = None)
             raise LogFormatError(f"standard input ({STDIN}) needs --format, one of {', '.join(LOG_FORMATS)}")
         if fmt in _FILE_ONLY_FORMATS:
             raise LogFormatError(f"a .{fmt} log cannot be read from standard input: name its file")
-        return _read_stdin(fmt, stats)
+        return _read_stdin(fmt, stats, channels)
     path = Path(path)
     if not path.is_file():
         if path.is_dir():
@@ -121,11 +130,11 @@ def read_frame_blocks(path: str | Path, stats: LogStats, fmt: str | None = None)
         )
     stats.size_bytes = 0 if compressed else path.stat().st_size
     if suffix == ".log":
-        return _read_candump_file(path, compressed, stats)
-    return _read_python_can(path, suffix, compressed, stats, by_class=fmt is not None)
+        return _read_candump_file(path, compressed, stats, channels)
+    return _read_python_can(path, suffix, compressed, stats, channels, by_class=fmt is not None)
 
 
-def _read_stdin(fmt: str, stats: LogStats) -> Iterator[list[Frame]]:
+def _read_stdin(fmt: str, stats: LogStats, channels: ChannelFilter | None) -> Iterator[list[Frame]]:
     """The frames of standard input, a log in format `fmt`; gzip when it starts with gzip's magic."""
     import sys
 
@@ -136,21 +145,23 @@ def _read_stdin(fmt: str, stats: LogStats) -> Iterator[list[Frame]]:
     name = Path(STDIN)
     if fmt == "log":
         read1 = getattr(stream, "read1", stream.read)
-        yield from _read_candump(read1, stats, name)
+        yield from _read_candump(read1, stats, name, channels)
         return
-    yield from _read_python_can(name, f".{fmt}", False, stats, by_class=True, stream=stream)
+    yield from _read_python_can(name, f".{fmt}", False, stats, channels, by_class=True, stream=stream)
 
 
 _GZIP_MAGIC = b"\x1f\x8b"
 
 
-def _read_candump_file(path: Path, compressed: bool, stats: LogStats) -> Iterator[list[Frame]]:
+def _read_candump_file(
+    path: Path, compressed: bool, stats: LogStats, channels: ChannelFilter | None
+) -> Iterator[list[Frame]]:
     try:
         stream = gzip.open(path, "rb") if compressed else path.open("rb")  # noqa: SIM115 (the with below)
     except OSError as exc:
         raise LogFormatError(f"{path}: cannot open as a log ({exc.strerror or exc})") from None
     with stream:
-        yield from _read_candump(stream.read1, stats, path)
+        yield from _read_candump(stream.read1, stats, path, channels)
 
 
 #: Bytes of a candump log parsed at a time (in whole lines).
@@ -159,7 +170,9 @@ CHUNK_BYTES = 1 << 20
 _OVERLONG = b"~"
 
 
-def _read_candump(read1: Callable[[int], bytes], stats: LogStats, path: Path) -> Iterator[list[Frame]]:
+def _read_candump(
+    read1: Callable[[int], bytes], stats: LogStats, path: Path, channels: ChannelFilter | None = None
+) -> Iterator[list[Frame]]:
     """The frames of a candump log, parsed `CHUNK_BYTES` at a time in whole lines (a list each).
 
     A read that fails (a corrupt or truncated .gz) ends the log with `stats.error` set: the whole
@@ -193,7 +206,7 @@ def _read_candump(read1: Callable[[int], bytes], stats: LogStats, path: Path) ->
             tail = chunk if len(chunk) <= CHUNK_BYTES else _OVERLONG + chunk[-1:]
             continue
         block, tail = chunk[:cut], chunk[cut:]
-        frames = parse_block(block, stats)
+        frames = parse_block(block, stats, channels)
         stats.frames += len(frames)
         if frames:
             yield frames
@@ -266,6 +279,7 @@ def _read_python_can(
     suffix: str,
     compressed: bool,
     stats: LogStats,
+    channels: ChannelFilter | None = None,
     by_class: bool = False,
     stream: IO[bytes] | gzip.GzipFile | None = None,
 ) -> Iterator[list[Frame]]:
@@ -287,8 +301,13 @@ def _read_python_can(
                 if not abs(t_s) <= MAX_TIMESTAMP_S:  # NaN, infinite, or no clock's
                     stats.malformed += 1
                     continue
-                stats.frames += 1
                 key = msg.arbitration_id | EXTENDED_FLAG if msg.is_extended_id else msg.arbitration_id
+                if channels is not None and not channels.wants(
+                    key, "" if msg.channel is None else str(msg.channel)
+                ):
+                    stats.other_channel += 1
+                    continue
+                stats.frames += 1
                 block.append((t_s, key, bytes(msg.data)))
                 if len(block) == PYTHON_CAN_BLOCK:
                     yield block

@@ -99,6 +99,7 @@ class ReplayResult:
             "mapped_frames": self.mapped_frames(),
             "malformed_lines": self.stats.malformed,
             "skipped_frames": self.stats.skipped,
+            "other_channel_frames": self.stats.other_channel,
             "read_error": self.stats.error or None,
             "schedule_jumps": self.schedule_jumps,
             "elapsed_s": self.elapsed_s,
@@ -151,12 +152,15 @@ def run_replay(
     out_dir: Path | None = None,
     record: bool = False,
     fmt: str | None = None,
+    channel: str = "",
 ) -> ReplayResult:
     """Replay `log` through a fresh compensator built from `config`.
 
     With `out_dir`, writes `trajectory.csv` and `output.log` (the output frames, candump -L)
     there; `record` keeps the trajectory in memory without writing it. `fmt`: the log's format
     (`logs.LOG_FORMATS`) when its suffix does not say it, or for standard input (`log` "-").
+    `channel`: of a multi-bus log, the channel read for every message whose rule names none
+    (`MessageRule.channel`; "": any).
     Raises `LogFormatError` for a log that could not be read up to a single frame, or of which
     over half the lines are malformed.
     """
@@ -174,7 +178,8 @@ def run_replay(
             comp.loop.attach_recorder()
         stats = LogStats()
         start = time.perf_counter()
-        blocks = _with_progress(read_frame_blocks(log, stats, fmt), stats)
+        channels = comp.codec.channel_filter(channel)
+        blocks = _with_progress(read_frame_blocks(log, stats, fmt, channels), stats)
         try:
             jumps = replay_frames(comp.loop, itertools.chain.from_iterable(blocks))
         finally:

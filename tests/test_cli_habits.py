@@ -79,10 +79,13 @@ def test_asc_from_standard_input(tmp_path: Path, monkeypatch, capsys) -> None:
             ident, _, payload = frame.split(" ")[1].partition("#")
             if len(ident) not in (3, 8) or not all(c in "0123456789ABCDEFabcdef" for c in ident + payload):
                 continue
-            writer.on_message_received(
-                can.Message(timestamp=float(stamp[1:]), arbitration_id=int(ident, 16), data=bytes.fromhex(payload),
-                            is_extended_id=len(ident) == 8)
-            )  # fmt: skip
+            message = can.Message(
+                timestamp=float(stamp[1:]),
+                arbitration_id=int(ident, 16),
+                data=bytes.fromhex(payload),
+                is_extended_id=len(ident) == 8,
+            )
+            writer.on_message_received(message)
     by_file = _replay_json(capsys, str(asc))
     monkeypatch.setattr(sys, "stdin", _Stdin(asc.read_bytes()))
     by_stdin = _replay_json(capsys, "-", "--format", "asc")

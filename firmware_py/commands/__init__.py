@@ -55,6 +55,17 @@ def add_log_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_log_channel_option(parser: argparse.ArgumentParser) -> None:
+    """`--channel NAME`: the channel of a multi-bus log to read."""
+    parser.add_argument(
+        "--channel",
+        default="",
+        metavar="NAME",
+        help="of a log from several buses, read only the frames logged on channel NAME (e.g. can0), "
+        "except for messages whose [contract.messages.NAME] channel names their own (default: every channel)",
+    )
+
+
 def config_from(args: argparse.Namespace) -> Config:
     """Load the configuration named by `--config`, or the shipped one, with `--dbc` applied."""
     config = load_config(args.config if args.config else default_config_path())

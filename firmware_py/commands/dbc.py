@@ -9,6 +9,7 @@ import math
 import sys
 from typing import Any
 
+from ..candump import ChannelFilter
 from ..codec import REJECTION_REASONS, FrameCodec, load_dbc
 from ..config import Config
 from ..dbcdecode import UNCHECKED, DecodedFrame, SignalDecoder
@@ -16,7 +17,7 @@ from ..errors import LogFormatError, TorquecompError
 from ..generated import GeneratedSource, source_of
 from ..logs import LogStats, read_frames
 from ..measurement import QUANTITY_UNITS
-from . import add_config_option, add_log_arguments, config_from
+from . import add_config_option, add_log_arguments, add_log_channel_option, config_from
 
 
 def add_parser(sub: Any) -> None:
@@ -44,6 +45,7 @@ def add_parser(sub: Any) -> None:
         "reads also get the codec's validity checks, and each line says the verdict.",
     )
     add_log_arguments(p)
+    add_log_channel_option(p)
     add_config_option(p)
     p.add_argument(
         "--signals",
@@ -112,7 +114,7 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def decode_log(
-    config: Config, log: str, fmt: str | None = None
+    config: Config, log: str, fmt: str | None = None, channel: str = ""
 ) -> tuple[FrameCodec, LogStats, dict[str, list[float]]]:
     """Run every frame of `log` (format `fmt` when its suffix does not say it, or for "-") through a
     fresh codec, checking timeouts at each frame's time.
@@ -127,7 +129,7 @@ def decode_log(
     m = codec.measurement
     next_check = -math.inf
     period = config.loop.period_s
-    for t_s, key, data in read_frames(log, stats, fmt):
+    for t_s, key, data in read_frames(log, stats, fmt, codec.channel_filter(channel)):
         if t_s >= next_check:
             codec.check_timeouts(t_s)
             next_check = t_s + period
@@ -156,7 +158,7 @@ def _decode(args: argparse.Namespace) -> int:
         return _decode_signals(args)
     config = config_from(args)
     try:
-        codec, stats, ranges = decode_log(config, args.log, args.format)
+        codec, stats, ranges = decode_log(config, args.log, args.format, args.channel)
     except KeyboardInterrupt:
         print(f"torquecomp dbc: interrupted: {args.log} not decoded to its end", file=sys.stderr)
         return 130
@@ -167,6 +169,7 @@ def _decode(args: argparse.Namespace) -> int:
         "rejected": {k: v for k, v in codec.rejection_counts().items()},
         "malformed_lines": stats.malformed,
         "skipped_frames": stats.skipped,
+        "other_channel_frames": stats.other_channel,
         "read_error": stats.error or None,
         "messages": codec.per_message(),
         "quantities": {
@@ -183,6 +186,7 @@ def _decode(args: argparse.Namespace) -> int:
         f"{stats.malformed} malformed lines"
         + (f" (first at line {stats.first_malformed_line})" if stats.malformed else "")
         + f", {stats.skipped} remote/error frames skipped"
+        + (f", {stats.other_channel} of other channels" if stats.other_channel else "")
     )
     if stats.error:
         print(f"warning: {stats.error}")
@@ -208,7 +212,10 @@ def _decode_signals(args: argparse.Namespace) -> int:
     )
     stats = LogStats()
     try:
-        for t_s, key, data in read_frames(args.log, stats, args.format):
+        channels = codec.channel_filter(args.channel) if codec is not None else None
+        if channels is None and args.channel:
+            channels = ChannelFilter(args.channel)
+        for t_s, key, data in read_frames(args.log, stats, args.format, channels):
             frame = decoder.decode(t_s, key, data)
             if frame is not None:
                 print(_frame_json(frame) if args.json else _frame_line(frame))

@@ -11,7 +11,7 @@ from typing import Any
 from ..laws import LAWS
 from ..replay import run_replay
 from ..wiring import with_estimator_overrides
-from . import add_config_option, add_log_arguments, config_from
+from . import add_config_option, add_log_arguments, add_log_channel_option, config_from
 
 
 def add_parser(sub: Any) -> None:
@@ -23,6 +23,7 @@ def add_parser(sub: Any) -> None:
         ".gz) through the same loop the daemon runs, on the log's timestamps.",
     )
     add_log_arguments(p)
+    add_log_channel_option(p)
     add_config_option(p)
     p.add_argument(
         "--law",
@@ -51,7 +52,7 @@ def add_parser(sub: Any) -> None:
 def _replay(args: argparse.Namespace) -> int:
     config = with_estimator_overrides(config_from(args), args.law, args.c0)
     try:
-        result = run_replay(config, args.log, args.out, fmt=args.format)
+        result = run_replay(config, args.log, args.out, fmt=args.format, channel=args.channel)
     except KeyboardInterrupt:
         out = f"; {args.out} holds a partial output.log" if args.out else ""
         print(f"torquecomp replay: interrupted: {args.log} not replayed to its end{out}", file=sys.stderr)
@@ -68,6 +69,11 @@ def _replay(args: argparse.Namespace) -> int:
             f"{summary['c_hat_final']:.4f}; state {summary['state_final']} ({summary['reason_final']}); "
             f"adapting {summary['adapting_steps']} steps in {summary['adapt_periods']} periods; "
             f"rejected: {rejected}; malformed lines {summary['malformed_lines']}"
+            + (
+                f"; {summary['other_channel_frames']} frames of other channels"
+                if summary["other_channel_frames"]
+                else ""
+            )
         )
         if args.out:
             print(f"wrote {args.out / 'trajectory.csv'} and {args.out / 'output.log'}")
