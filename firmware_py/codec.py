@@ -33,14 +33,14 @@ from .layout import EXTENDED_FLAG as EXTENDED_FLAG  # re-exported: the layout na
 from .layout import NET_TORQUE_PARTS as _NET_TORQUE_PARTS
 from .layout import REJECTION_REASONS as REJECTION_REASONS
 from .layout import BitField as BitField
+from .layout import Combination, RxField, TimeoutCheck, TxField, key_of
 from .layout import Decoder as Decoder
 from .layout import OutputRecord as OutputRecord
-from .layout import RxField, TimeoutCheck, TxField, key_of
 from .layout import RxMessage as RxMessage
 from .layout import TxMessage as TxMessage
 from .layout import find_signal as _find_signal
 from .layout import unit_to_si as unit_to_si
-from .measurement import Measurement
+from .measurement import INTEGER_QUANTITIES, SAMPLE_TIMES, Measurement
 from .monitor import AUTH_FRESHNESS, AUTH_MAC, COUNTER_INTERLEAVED, COUNTER_TWO_SENDERS, RATE, InputMonitor
 from .secoc import AuthLayout, KeyFileError, Signer, Verifier, default_data_id, default_key_path, load_key
 from .vehicle import VehicleParams
@@ -207,7 +207,8 @@ class FrameCodec:
             ) from None
 
     @staticmethod
-    def _signal(message: Any, name: str, cfg: str, key: str) -> Any:
+    def _signal(message: Any, name: str, cfg: str, key: str, multiplexed: bool = False) -> Any:
+        """The signal `name` of `message`; a multiplexed one only where `multiplexed` allows it."""
         signal = _find_signal(message, name)
         if signal is None:
             raise ConfigError(
@@ -216,9 +217,51 @@ class FrameCodec:
                 f"signal {name!r}, which message {message.name} lacks",
                 f"one of: {', '.join(s.name for s in message.signals)}",
             )
-        if signal.multiplexer_ids:
+        if signal.multiplexer_ids and not multiplexed:
             raise ConfigError(cfg, key, f"multiplexed signal {name!r}", "a signal outside any multiplexer")
         return signal
+
+    @staticmethod
+    def _mux(
+        message: Any, signal: Any, quantity: str, cfg: str, key: str
+    ) -> tuple[BitField, tuple[int, ...]]:
+        """The selector's bit field and values of the multiplexed input `signal`. Refused for a
+        quantity the loop aligns by its sample time (a frame without it is no sample of it), and
+        for a selector that is multiplexed itself."""
+        if any(quantity.startswith(prefix) for prefix in SAMPLE_TIMES.values()):
+            raise ConfigError(
+                cfg,
+                key,
+                f"multiplexed signal {signal.name!r} for {quantity}, which is sampled every frame",
+                "a multiplexed signal only for a quantity without a sample time (engine_torque_reference_nm, "
+                "gear, states)",
+            )
+        selector = _find_signal(message, signal.multiplexer_signal)
+        if selector is None or selector.multiplexer_ids:
+            raise ConfigError(
+                cfg, key, f"signal {signal.name!r} under a nested multiplexer", "one level of multiplexing"
+            )
+        return BitField.of(selector, message.length), tuple(int(i) for i in signal.multiplexer_ids)
+
+    @staticmethod
+    def _combine(fields: dict[str, RxField], inputs: Mapping[str, SignalRef], cfg: str) -> None:
+        """Link each quantity computed from two signals (`SignalRef.times`/`plus`) to its operands."""
+        for quantity, ref in inputs.items():
+            other = ref.times or ref.plus
+            if not other:
+                continue
+            key = f"contract.inputs.{quantity}.{'times' if ref.times else 'plus'}"
+            if other == quantity or other not in inputs:
+                raise ConfigError(cfg, key, repr(other), "another mapped input quantity")
+            if inputs[other].times or inputs[other].plus:
+                raise ConfigError(cfg, key, f"{other}, itself combined", "a quantity read from one signal")
+            if quantity in _NET_TORQUE_PARTS or quantity in INTEGER_QUANTITIES:
+                raise ConfigError(
+                    cfg, key, f"a combination for {quantity}", "a combination for a measured value"
+                )
+            cell = Combination(quantity, other, times=bool(ref.times))
+            fields[quantity].own_cell = cell
+            fields[other].other_cells += (cell,)
 
     @staticmethod
     def _claim(
@@ -294,10 +337,11 @@ class FrameCodec:
             )
         by_message: dict[str, list[RxField]] = {}
         sources: dict[tuple[str, str], str] = {}  # (message, signal) -> the input it feeds
+        by_quantity: dict[str, RxField] = {}
         for quantity, ref in inputs.items():
             key = f"contract.inputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)
-            signal = self._signal(message, ref.signal, cfg, key)
+            signal = self._signal(message, ref.signal, cfg, key, multiplexed=True)
             self._claim(sources, message, signal, quantity, cfg, key, "feeds", "one input per signal")
             rule = contract.messages.get(message.name, MessageRule())
             if signal.name in (
@@ -312,9 +356,12 @@ class FrameCodec:
                     "a lookup on a scaled signal",
                     "a lookup only on an integer signal with scale 1, offset 0",
                 )
-            by_message.setdefault(message.name, []).append(
-                RxField(quantity, signal, ref, message.length, vehicle)
-            )
+            field = RxField(quantity, signal, ref, message.length, vehicle)
+            if signal.multiplexer_ids:
+                field.mux = self._mux(message, signal, quantity, cfg, key)
+            by_quantity[quantity] = field
+            by_message.setdefault(message.name, []).append(field)
+        self._combine(by_quantity, inputs, cfg)
         for name, rule_key in ((n, f"contract.messages.{n}") for n in contract.messages):
             self._message(dbc, name, cfg, rule_key)
         for name, fields in by_message.items():

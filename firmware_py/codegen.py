@@ -278,7 +278,9 @@ def compile_decoder(
         constants.update(zip(_table_names(rx.linear), rx.linear.tables, strict=True))
     constants.update((f"syn{j}", table) for j, table in enumerate(syndrome))
     tabled = set()
-    for i, f in enumerate(rx.fields):
+
+    def emit_field(i: int, f: RxField) -> None:
+        """The checks and SI value `v{i}` of field `i` (four spaces in; may return False)."""
         raw, value = f"r{i}", f"v{i}"
         if not f.is_float and f.mask < 1 << TABLE_MAX_BITS:
             # every bit pattern's value (None: out of range) looked up: one subscript instead of
@@ -289,7 +291,7 @@ def compile_decoder(
             emit(f"    if {value} is None:")
             emit(f"        rejected[{_RANGE}] += 1")
             emit("        return False")
-            continue
+            return
         emit(f"    {raw} = {_bits(_word(f.big_endian), f.shift, f.mask)}")
         if f.is_float:
             constants[f"unpack{i}"] = f.float_struct.unpack
@@ -331,6 +333,32 @@ def compile_decoder(
             emit(f"    if {' or '.join(limits)}:")
             emit(f"        rejected[{_RANGE}] += 1")
             emit("        return False")
+
+    for i, f in enumerate(rx.fields):
+        start = len(lines)
+        emit_field(i, f)
+        if f.mux is not None:
+            # a multiplexed signal: only a frame whose selector carries it is a value of it
+            selector, ids = f.mux
+            chosen = f"sel{i} == {ids[0]}" if len(ids) == 1 else f"sel{i} in {ids!r}"
+            body = ["    " + line for line in lines[start:]]
+            del lines[start:]
+            emit(f"    sel{i} = {_bits(_word(selector.big_endian), selector.shift, selector.mask)}")
+            emit(f"    if {chosen}:")
+            lines.extend(body)
+            emit("    else:")
+            # the value as it was: for a combined quantity its own operand, combined below
+            emit(f"        v{i} = m.{f.quantity}" if f.own_cell is None else f"        v{i} = cell{i}.own")
+    index = {f.quantity: i for i, f in enumerate(rx.fields)}
+    for i, f in enumerate(rx.fields):
+        if f.own_cell is not None:
+            # a quantity computed from two signals: this one's value with the other's (this
+            # frame's when it carries both, else the latest accepted)
+            constants[f"cell{i}"] = f.own_cell
+            at = index.get(f.own_cell.other_quantity)
+            other = f"v{at}" if at is not None else f"cell{i}.other"
+            emit(f"    own{i} = v{i}")
+            emit(f"    v{i} = {f.own_cell.expression(f'own{i}', other)}")
     rated = [
         (i, f, rate_limits[f.quantity])
         for i, f in enumerate(rx.fields)
@@ -351,7 +379,16 @@ def compile_decoder(
     for i, f in enumerate(rx.fields):
         # an integer quantity: `int()` unless the value is the raw integer itself
         already_int = i in tabled or (not f.lookup and not f.is_float and f.gain == 1.0 and f.bias == 0.0)
+        if f.own_cell is not None:
+            emit(f"    cell{i}.own = own{i}")
         emit(f"    m.{f.quantity} = {f'int(v{i})' if f.is_int and not already_int else f'v{i}'}")
+        for k, cell in enumerate(f.other_cells):
+            # the second operand of a combined quantity: keep it, and recompute the quantity
+            # unless its own signal is in this frame too (computed with this value above)
+            constants[f"oc{i}_{k}"] = cell
+            emit(f"    oc{i}_{k}.other = v{i}")
+            if cell.quantity not in index:
+                emit(f"    m.{cell.quantity} = {cell.expression(f'oc{i}_{k}.own', f'v{i}')}")
     if combine_net and rx.has_net_parts:
         emit(
             "    m.engine_torque_nominal_nm = m.engine_torque_indicated_nm + m.isg_torque_nm"

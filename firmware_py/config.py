@@ -102,6 +102,11 @@ class SignalRef:
     maximum: float = math.inf
     #: For enumerations whose coding differs from ours: SI value = lookup[raw DBC value].
     lookup: tuple[float, ...] = ()
+    #: A quantity computed from two signals: this signal's SI value times (`times`) or plus
+    #: (`plus`) the SI value of another mapped input quantity, e.g. a torque sent as a percentage
+    #: (unit "%") of a reference torque (`engine_torque_reference_nm`). "": none.
+    times: str = ""
+    plus: str = ""
 
     def __post_init__(self) -> None:
         if self.unit not in SIGNAL_UNITS:
@@ -110,6 +115,8 @@ class SignalRef:
             raise ValueError("scale: must be finite and non-zero")
         if not self.minimum < self.maximum:
             raise ValueError("minimum: must be below maximum")
+        if self.times and self.plus:
+            raise ValueError("times: not together with plus (one combination per quantity)")
 
 
 @dataclass(frozen=True, slots=True)

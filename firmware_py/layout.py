@@ -118,9 +118,33 @@ _UINT32 = struct.Struct("<I")
 _UINT64 = struct.Struct("<Q")
 
 
+class Combination:
+    """A quantity computed from two signals (`SignalRef.times` / `plus`): its own signal's SI value
+    `own` times, or plus, another mapped quantity's `other`. Each operand is the latest accepted
+    value of its signal, 0 before its first frame (the estimator reads neither before every
+    message is fresh); both messages' decoders recompute the quantity."""
+
+    __slots__ = ("other", "other_quantity", "own", "quantity", "times")
+
+    def __init__(self, quantity: str, other_quantity: str, times: bool) -> None:
+        self.quantity = quantity
+        self.other_quantity = other_quantity
+        self.times = times
+        self.own = 0.0
+        self.other = 0.0
+
+    def expression(self, own: str, other: str) -> str:
+        """Source of the combined value from the two operands' sources."""
+        return f"{own} {'*' if self.times else '+'} {other}"
+
+
 class RxField:
     """One mapped signal of a received message, compiled: its bits, its raw DBC range, its affine
-    conversion to SI (``si = raw * gain + bias``, or a lookup) and the mapping's SI limits."""
+    conversion to SI (``si = raw * gain + bias``, or a lookup) and the mapping's SI limits.
+
+    `mux`: for a multiplexed signal, the selector's bit field and the selector values that carry
+    it (a frame with another value leaves the quantity as it was). `own_cell`: the `Combination`
+    this signal is the first operand of; `other_cells`: those it is the second operand of."""
 
     __slots__ = (
         "bias",
@@ -133,6 +157,9 @@ class RxField:
         "lookup",
         "mask",
         "modulus",
+        "mux",
+        "other_cells",
+        "own_cell",
         "quantity",
         "raw_max",
         "raw_min",
@@ -174,6 +201,9 @@ class RxField:
         self.raw_min, self.raw_max = lo, hi
         self.si_min, self.si_max = ref.minimum, ref.maximum
         self.is_int = quantity in INTEGER_QUANTITIES
+        self.mux: tuple[BitField, tuple[int, ...]] | None = None
+        self.own_cell: Combination | None = None
+        self.other_cells: tuple[Combination, ...] = ()
 
 
 #: One transmitted field: (output quantity, bit field, raw per SI unit, raw offset, raw min, raw max).
@@ -295,6 +325,7 @@ class RxMessage:
         self.counter_limit = contract.counter_fail_limit
         self.has_net_parts = any(f.quantity in NET_TORQUE_PARTS for f in fields)
         integrity = [f for f in (self.checksum_field, self.counter_field) if f is not None]
+        integrity += [f.mux[0] for f in fields if f.mux is not None]
         self.needs_be = any(f.big_endian for f in fields) or any(f.big_endian for f in integrity)
         self.rejected = [0] * len(REJECTION_REASONS)
         self.accepted = 0

@@ -37,6 +37,8 @@ QUANTITY_UNITS: dict[str, str] = {
     "wheel_speed_rl_rad_s": "rad/s",
     "wheel_speed_rr_rad_s": "rad/s",
     "engine_clutch_state": "1",
+    #: A reference torque other signals are a fraction of (a mapping's `times`), N·m.
+    "engine_torque_reference_nm": "N.m",
 }
 
 #: Quantities given as integers (enumerations, flags); all others are floats.
@@ -75,6 +77,8 @@ class Measurement:
         input_shaft_speed_rad_s: gearbox input-shaft speed, rad/s.
         wheel_speed_*_rad_s: wheel speeds (fl, fr, rl, rr), rad/s.
         engine_clutch_state: int, one of CLUTCH_OPEN/SLIPPING/LOCKED/FAULT.
+        engine_torque_reference_nm: a reference torque that other signals are a fraction of
+            (Hyundai/Kia's TQ_STND: a mapping's `times`), N·m; the estimator does not read it.
         t_s: timestamp of the latest accepted frame, s (clock of the loop).
         engine_speed_t_s, engine_torque_t_s, motor_speed_t_s, motor_torque_t_s,
             input_shaft_speed_t_s, wheel_speed_t_s: receive time of the frame that carried that
@@ -116,6 +120,7 @@ class Measurement:
     wheel_speed_rl_rad_s: float
     wheel_speed_rr_rad_s: float
     engine_clutch_state: int
+    engine_torque_reference_nm: float
     engine_speed_t_s: float
     engine_torque_t_s: float
     motor_speed_t_s: float

@@ -125,9 +125,9 @@ def spy_block_sizes(monkeypatch: pytest.MonkeyPatch, chunk_bytes: int) -> list[i
     sizes: list[int] = []
     real = logs.parse_block
 
-    def spy(block: bytes, counts: Any) -> list[tuple[float, int, bytes]]:
+    def spy(block: bytes, counts: Any, channels: Any = None) -> list[tuple[float, int, bytes]]:
         sizes.append(len(block))
-        return real(block, counts)
+        return real(block, counts, channels)
 
     monkeypatch.setattr(logs, "parse_block", spy)
     return sizes

@@ -98,3 +98,13 @@ def test_the_configuration_key_and_the_override(shipped_config) -> None:
     assert replace_dbc(shipped_config) is shipped_config
     other = replace_dbc(shipped_config, Path("other.dbc"))
     assert other.contract.dbc == Path("other.dbc") and other.contract.dbc_strict is True
+
+
+def test_dbc_list_shows_any_dbc_without_a_mapping(production_dbc: Path, capsys) -> None:
+    from firmware_py.cli import main
+
+    assert main(["dbc", "list", "--dbc", str(production_dbc)]) == 2
+    assert "--no-strict" in capsys.readouterr().err
+    assert main(["dbc", "list", "--dbc", str(production_dbc), "--no-strict"]) == 0
+    out = capsys.readouterr().out
+    assert "no mapping" in out and "0x00140639 FLAGGED" in out and "TQ_STND" in out

@@ -298,7 +298,7 @@ def test_ctrl_c_during_a_replay_says_so_and_ends_the_progress_line(tmp_path, mon
 def test_ctrl_c_during_a_decode_says_so(tmp_path, monkeypatch, capsys) -> None:
     import firmware_py.commands.dbc as dbc
 
-    def interrupted(path: object, stats: LogStats, fmt: str | None = None):
+    def interrupted(path: object, stats: LogStats, *options: object):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(dbc, "read_frames", interrupted)

@@ -36,6 +36,7 @@ def fill_measurement(sim: Simulation, m: Measurement) -> None:
     m.wheel_speed_rl_rad_s = w_wheel
     m.wheel_speed_rr_rad_s = w_wheel
     m.engine_clutch_state = plant.engine_clutch_state()
+    m.engine_torque_reference_nm = 0.0  # the contract sends torques in N·m, not as fractions of one
     m.t_s = sim.t_s
 
 

@@ -81,10 +81,16 @@ def _mapping_index(config: Config) -> dict[tuple[str, str], str]:
 
 def _list(args: argparse.Namespace) -> int:
     config = config_from(args)
-    codec = _codec(config)
-    mapped = _mapping_index(config)
-    print(f"DBC {config.contract.dbc}  (profile {config.contract.profile})")
-    for message in codec.dbc.messages:
+    if args.dbc is not None and not args.config:
+        # any DBC on its own: the shipped mapping is the project's DBC's, not this one's
+        dbc = load_dbc(config.contract.dbc, strict=config.contract.dbc_strict)
+        mapped: dict[tuple[str, str], str] = {}
+        print(f"DBC {config.contract.dbc}  (no mapping: name one with --config)")
+    else:
+        dbc = _codec(config).dbc
+        mapped = _mapping_index(config)
+        print(f"DBC {config.contract.dbc}  (profile {config.contract.profile})")
+    for message in dbc.messages:
         cycle = f"{message.cycle_time} ms" if message.cycle_time else "no cycle time"
         ident = f"0x{message.frame_id:08X}" if message.is_extended_frame else f"0x{message.frame_id:03X}"
         senders = ",".join(message.senders) or "-"
