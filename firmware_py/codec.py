@@ -23,6 +23,7 @@ import math
 from collections.abc import Callable, Mapping
 from typing import Any
 
+from . import topology
 from .candump import ChannelFilter
 from .codegen import compile_decoder, compile_encoder, compile_timeout_check
 from .config import ContractConfig, MessageRule, SignalRef
@@ -45,17 +46,9 @@ from .monitor import AUTH_FRESHNESS, AUTH_MAC, COUNTER_INTERLEAVED, COUNTER_TWO_
 from .secoc import AuthLayout, KeyFileError, Signer, Verifier, default_data_id, default_key_path, load_key
 from .vehicle import VehicleParams
 
-#: Quantities a mapping must supply. The nominal net torque may instead come from its three parts.
-REQUIRED_INPUTS = (
-    "engine_speed_rad_s",
-    "engine_running",
-    "motor_speed_rad_s",
-    "motor_torque_nm",
-    "gear",
-    "shift_in_progress",
-    "gearbox_clutch_engaged",
-    "engine_clutch_state",
-)
+#: Quantities the shipped topology's (P2 hybrid's) mapping must supply; the nominal net torque may
+#: instead come from its parts. Per topology: `firmware_py.topology.REQUIRED_INPUTS`.
+REQUIRED_INPUTS = topology.REQUIRED_INPUTS[topology.P2_HYBRID]
 
 
 class CommandRecord:
@@ -145,6 +138,9 @@ class FrameCodec:
         self.command_rx: RxMessage | None = None
         self.command = CommandRecord()
         self._build_rx(dbc, contract, vehicle, cfg)
+        if vehicle.topology == topology.CONVENTIONAL and "gearbox_clutch_engaged" not in contract.inputs:
+            # an automatic gearbox in a gear transmits torque but while it shifts (`shift_in_progress`)
+            self.measurement.gearbox_clutch_engaged = 1
         self._build_tx(dbc, contract, cfg)
         self._build_commands(dbc, contract, vehicle, cfg)
         self._rx_list = tuple(self.rx.values())
@@ -259,7 +255,7 @@ class FrameCodec:
                 raise ConfigError(
                     cfg, key, f"a combination for {quantity}", "a combination for a measured value"
                 )
-            cell = Combination(quantity, other, times=bool(ref.times))
+            cell = Combination(fields[quantity].quantity, fields[other].quantity, times=bool(ref.times))
             fields[quantity].own_cell = cell
             fields[other].other_cells += (cell,)
 
@@ -321,9 +317,18 @@ class FrameCodec:
 
     def _build_rx(self, dbc: Any, contract: ContractConfig, vehicle: VehicleParams, cfg: str) -> None:
         inputs = contract.inputs
-        missing = [q for q in REQUIRED_INPUTS if q not in inputs]
+        kind = vehicle.topology
+        absent = [q for q in inputs if q in topology.ABSENT_INPUTS[kind]]
+        if absent:
+            raise ConfigError(
+                cfg,
+                f"contract.inputs.{absent[0]}",
+                f"an input a {kind} powertrain does not have",
+                f"the inputs of [vehicle] topology = {kind!r} (firmware_py/topology.py)",
+            )
+        missing = [q for q in topology.REQUIRED_INPUTS[kind] if q not in inputs]
         if "engine_torque_nominal_nm" not in inputs:
-            missing += [q for q in _NET_TORQUE_PARTS if q not in inputs]
+            missing += [q for q in topology.NET_TORQUE_PARTS[kind] if q not in inputs]
         missing += [
             f"wheel_speed_{w}_rad_s" for w in vehicle.driven_wheels if f"wheel_speed_{w}_rad_s" not in inputs
         ]
@@ -356,9 +361,10 @@ class FrameCodec:
                     "a lookup on a scaled signal",
                     "a lookup only on an integer signal with scale 1, offset 0",
                 )
-            field = RxField(quantity, signal, ref, message.length, vehicle)
+            field = RxField(topology.slot(kind, quantity), signal, ref, message.length, vehicle)
+            field.label = quantity
             if signal.multiplexer_ids:
-                field.mux = self._mux(message, signal, quantity, cfg, key)
+                field.mux = self._mux(message, signal, field.quantity, cfg, key)
             by_quantity[quantity] = field
             by_message.setdefault(message.name, []).append(field)
         self._combine(by_quantity, inputs, cfg)
@@ -587,7 +593,7 @@ class FrameCodec:
         """Input quantity -> its message, for every mapped input of which no frame was accepted
         (none arrived, or every one was rejected): the estimator never had a value of it. In the
         order of the mapping."""
-        return {field.quantity: rx.name for rx in self._rx_list if rx.accepted == 0 for field in rx.fields}
+        return {field.label: rx.name for rx in self._rx_list if rx.accepted == 0 for field in rx.fields}
 
     def channel_filter(self, default: str = "") -> ChannelFilter | None:
         """The channel filter for a multi-bus log: each input message on the channel its rule names

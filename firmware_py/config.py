@@ -26,6 +26,7 @@ from .laws import LAWS
 from .laws.params import LAW_PARAMS, EstimatorParams, LawParams
 from .measurement import QUANTITY_UNITS
 from .plausibility import PlausibilityParams
+from .topology import CONVENTIONAL, EXTRA_INPUT_UNITS
 from .vehicle import VehicleParams
 
 #: Units a mapped signal may carry in the DBC, with their conversion to SI.
@@ -403,7 +404,9 @@ def _build_refs(file: str, table: object, prefix: str, allowed: Mapping[str, str
 def _build_contract(file: str, table: object) -> ContractConfig:
     if not isinstance(table, dict):
         raise ConfigError(file, "contract", _describe(table), "a table")
-    inputs = _build_refs(file, table.get("inputs", {}), "contract.inputs", QUANTITY_UNITS)
+    inputs = _build_refs(
+        file, table.get("inputs", {}), "contract.inputs", {**QUANTITY_UNITS, **EXTRA_INPUT_UNITS}
+    )
     outputs = _build_refs(file, table.get("outputs", {}), "contract.outputs", OUTPUT_QUANTITIES)
     rules_table = table.get("messages", {})
     if not isinstance(rules_table, dict):
@@ -505,6 +508,17 @@ def parse_config(text: str, file: str) -> Config:
         persistence=build_dataclass(PersistenceConfig, doc.get("persistence", {}), file, "persistence"),
         plausibility=_build_plausibility(file, doc.get("plausibility", {}), vehicle),
     )
+    if (
+        vehicle.topology == CONVENTIONAL
+        and "lockup_clutch_state" not in config.contract.inputs
+        and estimator.lock_detection in ("state", "both")
+    ):
+        raise ConfigError(
+            file,
+            "estimator.lock_detection",
+            f"{estimator.lock_detection!r} without a lockup_clutch_state input",
+            '"sync" (engine speed = turbine speed) or "either", or a lockup_clutch_state mapping',
+        )
     return config
 
 

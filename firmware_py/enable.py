@@ -25,7 +25,9 @@ them.
 
 The engine clutch counts as locked per `EstimatorParams.lock_detection`: "state" trusts the HCU's
 state signal (LOCKED), "sync" the speeds (the low-passed engine-minus-motor speed within
-`sync_tolerance_rad_s`), "both" needs the two, "either" one of them.
+`sync_tolerance_rad_s`), "both" needs the two, "either" one of them. On a conventional powertrain
+(`firmware_py.topology`) the same conditions apply to the lock-up clutch: its state and the
+turbine speed are what the measurement holds as the engine clutch's state and the motor speed.
 """
 
 from __future__ import annotations

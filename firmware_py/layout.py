@@ -154,6 +154,7 @@ class RxField:
         "int_struct",
         "is_float",
         "is_int",
+        "label",
         "lookup",
         "mask",
         "modulus",
@@ -201,6 +202,9 @@ class RxField:
         self.raw_min, self.raw_max = lo, hi
         self.si_min, self.si_max = ref.minimum, ref.maximum
         self.is_int = quantity in INTEGER_QUANTITIES
+        #: The mapping's name of the input (`quantity` is the `Measurement` attribute it is written
+        #: to; they differ for a conventional powertrain's, `firmware_py.topology`).
+        self.label = quantity
         self.mux: tuple[BitField, tuple[int, ...]] | None = None
         self.own_cell: Combination | None = None
         self.other_cells: tuple[Combination, ...] = ()

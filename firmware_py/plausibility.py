@@ -226,8 +226,8 @@ class PlausibilityParams:
         scales its twist allowance).
         """
         r = vehicle.wheel_radius_m
-        je = vehicle.engine_inertia_kg_m2
-        jm = vehicle.motor_inertia_kg_m2
+        je = vehicle.engine_side_inertia_kg_m2
+        jm = vehicle.input_side_inertia_kg_m2
         mu_g = tyre_friction * GRAVITY_M_S2
         # cornering: residual <= v·t·L²/(2 R³) at the tightest radius the speed allows,
         # R = max(R_min, v²/(μ g)); it peaks where the two meet, v_c = sqrt(μ g R_min)

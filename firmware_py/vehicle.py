@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .topology import CONVENTIONAL, P2_HYBRID, TOPOLOGIES
+
 #: What a road vehicle's driveline can have, SI units: wide enough for a small car's and a heavy
 #: truck's, narrow enough that a wrong unit (mm for m, rpm for rad/s) or an inf/1e308 is refused
 #: instead of silently freezing the estimator. docs/vehicle.md has the reference values.
@@ -21,6 +23,8 @@ PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
     "final_drive_ratio": (1.0, 15.0),
     "wheel_radius_m": (0.15, 1.0),
 }
+#: The torque converter's pump and turbine inertias (`conventional` only; 0 for a P2 hybrid), kg·m².
+CONVERTER_INERTIA_RANGE = (0.005, 5.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -38,6 +42,13 @@ class VehicleParams:
         wheel_radius_m: dynamic rolling radius, m (converts km/h wheel speeds).
         driven_wheels: which wheel speeds belong to the driven axle ("fl", "fr",
             "rl", "rr"); their mean is the wheel speed ω_w of the model.
+        topology: the powertrain, one of `firmware_py.topology.TOPOLOGIES`: "p2_hybrid" (the
+            motor on the gearbox input behind an engine clutch) or "conventional" (an automatic
+            gearbox behind a torque converter with a lock-up clutch; no motor).
+        pump_inertia_kg_m2: the converter's pump (impeller, cover and its fluid), which turns with
+            the crank, kg·m² (conventional only; 0 for a P2 hybrid).
+        turbine_inertia_kg_m2: the turbine, lock-up clutch hub and gearbox input, which turn at the
+            turbine speed ω_t, kg·m² (conventional only, in place of J_m; 0 for a P2 hybrid).
     """
 
     engine_inertia_kg_m2: float = 0.15
@@ -48,8 +59,33 @@ class VehicleParams:
     final_drive_ratio: float = 3.20
     wheel_radius_m: float = 0.336
     driven_wheels: tuple[str, ...] = ("fl", "fr")
+    topology: str = P2_HYBRID
+    pump_inertia_kg_m2: float = 0.0
+    turbine_inertia_kg_m2: float = 0.0
+
+    @property
+    def engine_side_inertia_kg_m2(self) -> float:
+        """Everything that turns at the engine speed ω_e: J_e, plus the pump of a converter, kg·m²."""
+        return self.engine_inertia_kg_m2 + self.pump_inertia_kg_m2
+
+    @property
+    def input_side_inertia_kg_m2(self) -> float:
+        """Everything that turns at the gearbox input speed ω_t: the motor J_m of a P2 hybrid, the
+        turbine of a conventional powertrain, kg·m²."""
+        return self.turbine_inertia_kg_m2 if self.topology == CONVENTIONAL else self.motor_inertia_kg_m2
 
     def __post_init__(self) -> None:
+        if self.topology not in TOPOLOGIES:
+            raise ValueError(f"topology: must be one of {', '.join(TOPOLOGIES)}, got {self.topology!r}")
+        lo, hi = CONVERTER_INERTIA_RANGE
+        for name in ("pump_inertia_kg_m2", "turbine_inertia_kg_m2"):
+            value = getattr(self, name)
+            if self.topology == CONVENTIONAL and not lo <= value <= hi:
+                raise ValueError(
+                    f"{name}: must lie in [{lo:g}, {hi:g}] for a conventional powertrain, got {value!r}"
+                )
+            if self.topology != CONVENTIONAL and value != 0.0:
+                raise ValueError(f"{name}: only a conventional powertrain has a torque converter (must be 0)")
         for name, (lo, hi) in PLAUSIBLE_RANGES.items():
             if name == "gear_ratios":
                 continue

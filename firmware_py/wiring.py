@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from . import topology
 from .codec import FrameCodec
 from .config import Config
 from .errors import ConfigError
@@ -52,9 +53,10 @@ def build_compensator(
     """Codec from the contract, estimator from the vehicle and estimator settings, loop around both.
 
     `freshness_start`: the first freshness value of the signed output messages (`FrameCodec`)."""
+    kind = config.vehicle.topology
     plausibility = None
     if config.plausibility is not None:
-        supplied = set(config.contract.inputs)
+        supplied = {topology.slot(kind, q) for q in config.contract.inputs}
         if "engine_torque_nominal_nm" not in supplied and "engine_torque_indicated_nm" in supplied:
             supplied.add("engine_torque_nominal_nm")  # combined from its parts by the codec
         plausibility = PlausibilityMonitor(config.vehicle, config.plausibility, supplied)

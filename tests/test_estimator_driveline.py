@@ -5,7 +5,9 @@
     J_in dω_t/dt = C T' + T_m - T_o/i_t,   T_o = k_o θ + c_o θ',   θ' = ω_t/i_t - i_f ω_w
     J_v dω_w/dt  = i_f T_o - T_load(ω_w)
 
-with J_in = J_e + J_m (engine and motor locked together). It fills a `Measurement` every 10 ms.
+with J_in = J_e + J_m (engine and motor locked together; for a conventional powertrain, `motor`
+False: T_m = 0 and J_in = J_e + pump + turbine, the lock-up clutch locked). It fills a
+`Measurement` every 10 ms.
 The engine clutch is reported LOCKED inside `lock_windows` and OPEN outside (the mechanics stay
 coupled: only the reported state and an engine-speed offset change, which is all the enable logic
 sees). Nothing here depends on vcan_sim.
@@ -52,14 +54,19 @@ class SyntheticDriveline:
         torque: Callable[[float], float] = paper_like_torque,
         lock_windows: tuple[tuple[float, float], ...] = LOCK_WINDOWS,
         engine_lag_s: float = 0.08,
+        vehicle: VehicleParams = VEHICLE,
+        motor: bool = True,
     ) -> None:
-        v = VEHICLE
+        v = vehicle
+        #: With a motor (P2), it takes part of the torque; without (a conventional powertrain, the
+        #: turbine on the gearbox input and the lock-up clutch the clutch reported), T_m = 0.
+        self.motor = motor
         self.c_true = c_true
         self.duration_s = duration_s
         self.gear = gear
         self.it = v.gear_ratio(gear)
         self.i_f = v.final_drive_ratio
-        self.j_in = v.engine_inertia_kg_m2 + v.motor_inertia_kg_m2
+        self.j_in = v.engine_side_inertia_kg_m2 + v.input_side_inertia_kg_m2
         self.k_o = v.output_shaft_stiffness_nm_per_rad
         self.c_o = v.output_shaft_damping_nm_s_per_rad
         self.r = v.wheel_radius_m
@@ -92,7 +99,7 @@ class SyntheticDriveline:
         ww = 50.0 / 3.6 / self.r
         wt = ww * self.i_f * self.it
         x = self.torque(0.0)
-        tm = 20.0 - 0.5 * x
+        tm = 20.0 - 0.5 * x if self.motor else 0.0
         load = self._road_load_nm(ww)
         th = load / (self.i_f * self.k_o)
         s = (wt, th, ww)
@@ -102,7 +109,7 @@ class SyntheticDriveline:
             t_end = k * 0.01
             while t < t_end - 1e-9:
                 x += (self.torque(t) - x) * h / self.engine_lag_s
-                tm = 20.0 - 0.5 * x + 15.0 * math.sin(2.0 * math.pi * 0.3 * t)
+                tm = 20.0 - 0.5 * x + 15.0 * math.sin(2.0 * math.pi * 0.3 * t) if self.motor else 0.0
                 k1 = self._deriv(s, x, tm)
                 s2 = (s[0] + 0.5 * h * k1[0], s[1] + 0.5 * h * k1[1], s[2] + 0.5 * h * k1[2])
                 k2 = self._deriv(s2, x, tm)

@@ -29,7 +29,7 @@ from types import FrameType
 from typing import Any, NoReturn
 
 from vcan_sim.attacks import Contract, Forger, MessageCoder
-from vcan_sim.cliutil import fail
+from vcan_sim.cliutil import add_bus_options, fail
 
 PROG = "vcan-sim attack"
 #: Longest single wait on the bus, s (bounds the reaction time to the stop event).
@@ -203,14 +203,7 @@ def _fail(message: str, status: int = 2) -> NoReturn:
 
 
 def _options(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "-i",
-        "--interface",
-        choices=("virtual", "socketcan"),
-        required=True,
-        help="the bus to join: virtual or socketcan",
-    )
-    p.add_argument("-c", "--channel", default="vcan0", metavar="NAME", help="bus channel (default vcan0)")
+    add_bus_options(p, "the bus to join", "bus channel (default vcan0)", required=True)
     p.add_argument("--message", default="ENG_1", metavar="NAME", help="the message attacked (default ENG_1)")
     p.add_argument(
         "--mode",

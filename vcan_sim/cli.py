@@ -23,7 +23,7 @@ from typing import Any, NoReturn, TextIO
 from firmware_py.secoc import FRESHNESS_MAX, KeyFileError, load_key
 from vcan_sim.attacks import VALUE_KINDS, Contract
 from vcan_sim.candump import DEFAULT_EPOCH_S
-from vcan_sim.cliutil import fail
+from vcan_sim.cliutil import add_bus_options, fail
 from vcan_sim.faults import STREAM_KINDS, Fault, FaultSpecError, parse_faults
 from vcan_sim.frames import (
     ECU_SIGNALS,
@@ -138,16 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--log", default=None, metavar="FILE", help="candump -L log to write")
     p.add_argument("--truth", default=None, metavar="FILE.csv", help="true plant states at the frame rate")
-    p.add_argument(
-        "-i",
-        "--interface",
-        choices=("virtual", "socketcan"),
-        default=None,
-        help="play live on this bus: virtual (python-can's, in-process) or socketcan",
-    )
-    p.add_argument(
-        "-c", "--channel", default="vcan0", metavar="NAME", help="bus channel and log channel name"
-    )
+    add_bus_options(p, "play live on this bus", "bus channel and log channel name", required=False)
     p.add_argument("--epoch", type=int, default=DEFAULT_EPOCH_S, metavar="S", help="log time of t = 0, s")
     p.add_argument(
         "--dbc", default=None, metavar="FILE", help="bus contract to play (default: the installed one)"

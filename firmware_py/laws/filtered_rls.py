@@ -197,7 +197,7 @@ class FilteredRlsLaw(Law):
         super().__init__(vehicle, params, estimator)
         p = params if params is not None else FilteredRlsParams()
         self.params = p
-        if p.clutch_side_engine_inertia_kg_m2 > vehicle.engine_inertia_kg_m2:
+        if p.clutch_side_engine_inertia_kg_m2 > vehicle.engine_side_inertia_kg_m2:
             raise ValueError("clutch_side_engine_inertia_kg_m2: must not exceed the engine inertia J_e")
         if p.mesh_efficiencies and len(p.mesh_efficiencies) != len(vehicle.gear_ratios):
             raise ValueError("mesh_efficiencies: needs one value per gear (or none)")
@@ -213,7 +213,7 @@ class FilteredRlsLaw(Law):
         self._q_drift = p.drift_per_sqrt_s * p.drift_per_sqrt_s
         self._drift_pending_s = 0.0
         self._i_f = vehicle.final_drive_ratio
-        self._j_engine = vehicle.engine_inertia_kg_m2 - p.clutch_side_engine_inertia_kg_m2
+        self._j_engine = vehicle.engine_side_inertia_kg_m2 - p.clutch_side_engine_inertia_kg_m2
         self._running = False
         self._stretch_valid = False
         self._gear = 0
@@ -294,7 +294,7 @@ class FilteredRlsLaw(Law):
         """Inertia turning at ω_t when locked: disc side of J_e, J_m and the gear set referred in, kg·m²."""
         p = self.params
         jg = p.gearset_inertia_kg_m2 / (it * it)
-        return p.clutch_side_engine_inertia_kg_m2 + self.vehicle.motor_inertia_kg_m2 + jg
+        return p.clutch_side_engine_inertia_kg_m2 + self.vehicle.input_side_inertia_kg_m2 + jg
 
     def _start_stretch(self, m: Measurement, gear: int, it: float) -> None:
         """Zero the filters and the stretch's sums; gear-dependent coefficients and weight."""

@@ -124,8 +124,8 @@ class PaperLaw(Law):
             d_net = (
                 d_to / it
                 - (tm - self._tm_ref)
-                + v.engine_inertia_kg_m2 * (acc_e - self._acc_e_ref)
-                + v.motor_inertia_kg_m2 * (acc_m - self._acc_m_ref)
+                + v.engine_side_inertia_kg_m2 * (acc_e - self._acc_e_ref)
+                + v.input_side_inertia_kg_m2 * (acc_m - self._acc_m_ref)
             )
             ex = (dx if dx >= 0.0 else -dx) / p.excitation_ref_nm
             self.excitation = ex if ex < 1.0 else 1.0

@@ -1,0 +1,78 @@
+"""Powertrain topologies (`[vehicle] topology`): which inputs a mapping supplies, and what they are
+in the model.
+
+The model (docs/laws.md section 1) has a gearbox input node ω_t and, between it and the engine, a
+clutch whose lock enables adaptation:
+
+- ``p2_hybrid`` (the shipped contract): the motor sits on the gearbox input (ω_t = motor speed,
+  T_m its torque); the engine clutch joins the engine to it. An ISG may act on the crank.
+- ``conventional``: an automatic gearbox behind a torque converter with a lock-up clutch, and no
+  motor, no ISG, no engine clutch. The turbine is the gearbox input (ω_t = turbine speed); the
+  lock-up clutch joins the engine (and the converter's pump) to it. With it locked the converter
+  transmits no torque of its own, and eq. 5 holds with T_m = 0.
+
+A mapping names a conventional car's inputs by what they are (`turbine_speed_rad_s`,
+`lockup_clutch_state`); the codec writes them where the model reads the gearbox input speed and
+the state of the clutch in front of it (`Measurement.motor_speed_rad_s`, `engine_clutch_state`).
+Inputs a topology does not have are refused in its mapping, not faked: the motor torque of a
+conventional car is no signal, it is zero.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+P2_HYBRID = "p2_hybrid"
+CONVENTIONAL = "conventional"
+TOPOLOGIES = (P2_HYBRID, CONVENTIONAL)
+
+#: Inputs every topology's mapping must supply (the nominal net torque may instead come from its
+#: parts; the driven wheels are the vehicle's).
+_COMMON_REQUIRED = ("engine_speed_rad_s", "engine_running", "gear", "shift_in_progress")
+
+#: Per topology: the inputs its mapping must supply, beyond the common ones.
+REQUIRED_INPUTS: Mapping[str, tuple[str, ...]] = {
+    P2_HYBRID: (
+        *_COMMON_REQUIRED[:2],
+        "motor_speed_rad_s",
+        "motor_torque_nm",
+        *_COMMON_REQUIRED[2:],
+        "gearbox_clutch_engaged",
+        "engine_clutch_state",
+    ),
+    CONVENTIONAL: (*_COMMON_REQUIRED, "turbine_speed_rad_s"),
+}
+
+#: Per topology: the inputs it does not have (refused in its mapping).
+ABSENT_INPUTS: Mapping[str, frozenset[str]] = {
+    P2_HYBRID: frozenset({"turbine_speed_rad_s", "lockup_clutch_state"}),
+    CONVENTIONAL: frozenset(
+        {
+            "motor_speed_rad_s",
+            "motor_torque_nm",
+            "isg_torque_nm",
+            "engine_clutch_state",
+            "input_shaft_speed_rad_s",
+        }
+    ),
+}
+
+#: A conventional car's input names -> the `Measurement` attribute the model reads them as.
+CONVENTIONAL_SLOTS: Mapping[str, str] = {
+    "turbine_speed_rad_s": "motor_speed_rad_s",
+    "lockup_clutch_state": "engine_clutch_state",
+}
+
+#: The SI units of the input names that are not `Measurement` attributes themselves.
+EXTRA_INPUT_UNITS: Mapping[str, str] = {"turbine_speed_rad_s": "rad/s", "lockup_clutch_state": "1"}
+
+#: Parts of the nominal net torque per topology (indicated + ISG - friction; no ISG without one).
+NET_TORQUE_PARTS: Mapping[str, tuple[str, ...]] = {
+    P2_HYBRID: ("engine_torque_indicated_nm", "engine_torque_friction_nm", "isg_torque_nm"),
+    CONVENTIONAL: ("engine_torque_indicated_nm", "engine_torque_friction_nm"),
+}
+
+
+def slot(topology: str, name: str) -> str:
+    """The `Measurement` attribute that the input `name` of a `topology` mapping is written to."""
+    return CONVENTIONAL_SLOTS.get(name, name) if topology == CONVENTIONAL else name
