@@ -139,7 +139,7 @@ def add_parser(sub: Any) -> None:
         metavar="N",
         help=f"most points per curve ({MAX_POINTS})",
     )
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.set_defaults(func=_plot)
 
 

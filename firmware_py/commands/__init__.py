@@ -10,7 +10,8 @@ from ..logs import LOG_FORMATS, STDIN
 
 
 def add_config_option(parser: argparse.ArgumentParser, dbc: bool = True) -> None:
-    """The `--config FILE` option every subcommand shares, and `--dbc FILE` beside it."""
+    """The `--config FILE` option every subcommand shares, and (`dbc`) `--dbc FILE` beside it. The
+    benches and plots take none: they simulate or draw the shipped contract's frames."""
     parser.add_argument(
         "--config",
         metavar="FILE",

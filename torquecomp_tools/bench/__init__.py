@@ -26,7 +26,7 @@ def add_parser(sub: Any) -> None:
     actions = parser.add_subparsers(dest="action", metavar="BENCH", required=True)
 
     p = actions.add_parser("accuracy", help="the paper's law and the default law on every case, both tiers")
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument("--quick", action="store_true", help="paper cases, one seed (a smoke run)")
     p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
@@ -47,7 +47,7 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_accuracy)
 
     p = actions.add_parser("draws", help="which draw of a seed (ECU timing or sensor noise) moves the error")
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument("--seeds", type=int, default=12, metavar="N", help="tuning seeds 1..N (default 12)")
     p.add_argument(
@@ -59,7 +59,7 @@ def add_parser(sub: Any) -> None:
     p = actions.add_parser(
         "phases", help="the ideal tier sampled at each phase of the 10 ms control period, and period means"
     )
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
     p.set_defaults(func=_phases)
@@ -67,7 +67,7 @@ def add_parser(sub: Any) -> None:
     p = actions.add_parser(
         "perf", help="step time, allocation, replay throughput against a bare cantools decode"
     )
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
     p.add_argument(
         "--duration",
@@ -79,7 +79,7 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=_perf)
 
     p = actions.add_parser("hil", help="simulator and daemon over a real-time bus: latency, jitter, drops")
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.add_argument(
         "-i",
         "--interface",
@@ -126,7 +126,7 @@ def add_parser(sub: Any) -> None:
     p = actions.add_parser(
         "decompose", help="a production run's error, with chosen inputs swapped for the plant's values"
     )
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.add_argument(
         "--scenario",
         default="wltc",
@@ -185,7 +185,7 @@ def add_parser(sub: Any) -> None:
     p = actions.add_parser(
         "faults", help="the fault and attack campaign: each case detected in time or harmless"
     )
-    add_config_option(p)
+    add_config_option(p, dbc=False)
     p.add_argument(
         "--fd-config",
         type=Path,
