@@ -10,7 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from firmware_py.topology import CONVENTIONAL
 from firmware_py.vehicle import VehicleParams
+from vcan_sim.converter import ConverterParams
 
 GRAVITY_M_S2 = 9.81
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -97,6 +99,9 @@ class PlantParams:
         rolling_speed_eps_rad_s: wheel speed below which rolling resistance fades linearly, rad/s.
         loss_speed_eps_rad_s: speed below which gearbox and final-drive losses fade linearly, rad/s.
         engine: the engine's parameters.
+        converter: the torque converter of a conventional powertrain (`vcan_sim.converter`):
+            its fluid acts between the disc node (the pump) and the motor node (the turbine), in
+            parallel with the engine clutch (the lock-up clutch). None: a P2 hybrid, no converter.
     """
 
     nominal: VehicleParams = field(default_factory=VehicleParams)
@@ -135,6 +140,7 @@ class PlantParams:
     rolling_speed_eps_rad_s: float = 0.3
     loss_speed_eps_rad_s: float = 1.0
     engine: EngineParams = field(default_factory=EngineParams)
+    converter: ConverterParams | None = None
 
     @classmethod
     def from_nominal(cls, nominal: VehicleParams, **overrides: object) -> PlantParams:
@@ -153,6 +159,13 @@ class PlantParams:
         }
         if len(nominal.gear_ratios) != len(_GEAR_EFFICIENCIES):
             base["gear_efficiencies"] = (0.98,) * len(nominal.gear_ratios)
+        if nominal.topology == CONVENTIONAL:
+            # the crank turns J_e, the disc node is the converter's pump, the motor node its
+            # turbine (with no motor torque), the engine clutch the lock-up clutch
+            base["crank_inertia_kg_m2"] = nominal.engine_inertia_kg_m2
+            base["disc_inertia_kg_m2"] = nominal.pump_inertia_kg_m2
+            base["motor_inertia_kg_m2"] = nominal.turbine_inertia_kg_m2
+            base["converter"] = ConverterParams()
         base.update(overrides)
         return cls(**base)  # type: ignore[arg-type]
 

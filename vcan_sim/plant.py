@@ -5,6 +5,11 @@ Nodes (speeds, rad/s) and what joins them::
     crank J_e1 --damper k_d, c_d-- disc J_c --engine clutch-- motor J_m --gearbox clutch, i_t--
         gear set J_g (gearbox output) --output shaft k_o, c_o-- final drive i_f -- wheels + vehicle J_v
 
+A conventional powertrain (`PlantParams.converter`) is the same chain with the disc as the torque
+converter's pump, the motor node as its turbine (no motor torque) and the engine clutch as the
+lock-up clutch; the converter's fluid torques (`vcan_sim.converter`) act between pump and turbine
+while the lock-up clutch slips.
+
 External torques: the engine's true net torque C·T'_e_net on the crank; the motor torque on J_m; the
 gearbox losses (mesh efficiency and spin drag) on J_g; final-drive loss, brakes and road load (rolling
 resistance, aerodynamic drag, grade) on the wheel node. The wheels roll without slip, so the vehicle
@@ -35,6 +40,7 @@ import math
 
 from firmware_py.measurement import CLUTCH_LOCKED, CLUTCH_OPEN, CLUTCH_SLIPPING
 from vcan_sim import engine_map
+from vcan_sim.converter import fluid_torques
 from vcan_sim.params import GRAVITY_M_S2, PlantParams
 
 
@@ -379,6 +385,7 @@ class Plant:
         dem_cmd = self.demand_cmd
         fuel = self.fuel_on
         isg = self.isg_torque_nm
+        conv = self.params.converter
         tm_cmd = self.motor_torque_cmd_nm
         cape_cmd = self.engine_clutch_capacity_cmd_nm
         capg_cmd = self.gearbox_clutch_capacity_cmd_nm
@@ -452,6 +459,11 @@ class Plant:
                 - k_grade
                 - k_aero * ww * (ww if ww >= 0.0 else -ww)
             )
+            # the converter's fluid between disc (pump) and motor node (turbine); nothing at equal
+            # speeds, so a locked engine clutch (the lock-up clutch) carries it all
+            tp = tt = 0.0
+            if conv is not None and not ec_lock:
+                tp, tt = fluid_torques(conv, wc, wm)
             # clutches: break locks that cannot hold (static capacity)
             dir_e = 0.0
             dir_g = 0.0
@@ -473,8 +485,8 @@ class Plant:
                 else:
                     sl = wc - wm
                     tec = cap_e if sl > 0.0 else -cap_e if sl < 0.0 else dir_e * cap_e
-                    a = (tec + tm + tgx * iit) * ij_mg
-                    tgc = tec + tm - jm * a
+                    a = (tec + tt + tm + tgx * iit) * ij_mg
+                    tgc = tec + tt + tm - jm * a
                 if cap_g < cap_min or (tgc if tgc >= 0.0 else -tgc) > s_fr * cap_g:
                     gc_lock = False
                     dir_g = 1.0 if tgc > 0.0 else -1.0
@@ -498,14 +510,14 @@ class Plant:
                     ac = am = a
                     ag = (it * tgc + tgx) * ij_g
             elif gc_lock:
-                ac = (td - tec) * ij_c
-                a = (tec + tm + tgx * iit) * ij_mg
-                tgc = tec + tm - jm * a
+                ac = (td - tec - tp) * ij_c
+                a = (tec + tt + tm + tgx * iit) * ij_mg
+                tgc = tec + tt + tm - jm * a
                 am = a
                 ag = a * iit
             else:
-                ac = (td - tec) * ij_c
-                am = (tec + tm - tgc) * ij_m
+                ac = (td - tec - tp) * ij_c
+                am = (tec + tt + tm - tgc) * ij_m
                 ag = (it * tgc + tgx) * ij_g
             # speeds
             we += (te - td) * je_dt
