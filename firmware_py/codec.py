@@ -251,7 +251,7 @@ class FrameCodec:
                 raise ConfigError(cfg, key, repr(other), "another mapped input quantity")
             if inputs[other].times or inputs[other].plus:
                 raise ConfigError(cfg, key, f"{other}, itself combined", "a quantity read from one signal")
-            if quantity in _NET_TORQUE_PARTS or quantity in INTEGER_QUANTITIES:
+            if quantity in _NET_TORQUE_PARTS or fields[quantity].quantity in INTEGER_QUANTITIES:
                 raise ConfigError(
                     cfg, key, f"a combination for {quantity}", "a combination for a measured value"
                 )
