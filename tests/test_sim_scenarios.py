@@ -79,7 +79,7 @@ def paper() -> Trace:
 
 
 def test_scenario_names() -> None:
-    assert SCENARIOS == ("paper", "ev-only", "slip-only", "wltc", "udds", "us06", "hwfet")
+    assert SCENARIOS == ("paper", "ev-only", "slip-only", "wltc", "udds", "us06", "hwfet", "lockup")
     with pytest.raises(ValueError, match="unknown scenario"):
         build_simulation(ScenarioConfig("nope"))
 

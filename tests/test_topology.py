@@ -21,10 +21,10 @@ from firmware_py.measurement import CLUTCH_LOCKED
 from firmware_py.replay import run_replay
 from firmware_py.topology import ABSENT_INPUTS, CONVENTIONAL, REQUIRED_INPUTS
 from firmware_py.vehicle import VehicleParams
-from tests.conftest import FILES
+from tests.conftest import ROOT
 
-CONVENTIONAL_TOML = FILES / "conventional.toml"
-#: The test configuration's converter (assumed values, tests/files/conventional.toml).
+CONVENTIONAL_TOML = ROOT / "dbc" / "torquecomp_conv.toml"
+#: The shipped conventional configuration's converter (assumed values, dbc/torquecomp_conv.toml).
 CONVENTIONAL_VEHICLE = dataclasses.replace(
     VEHICLE, topology=CONVENTIONAL, pump_inertia_kg_m2=0.08, turbine_inertia_kg_m2=0.04
 )
@@ -99,7 +99,7 @@ def test_a_conventional_mapping_is_checked_by_its_topology(
     tmp_path: Path, replacement: str, expected: str
 ) -> None:
     text = CONVENTIONAL_TOML.read_text().replace(
-        'dbc = "conventional.dbc"', f'dbc = "{FILES / "conventional.dbc"}"'
+        'dbc = "torquecomp_conv.dbc"', f'dbc = "{ROOT / "dbc" / "torquecomp_conv.dbc"}"'
     )
     assert _TURBINE in text
     path = tmp_path / "c.toml"
@@ -123,7 +123,7 @@ def test_a_p2_mapping_cannot_name_a_turbine(tmp_path: Path, shipped_config: Conf
 
 def test_lock_detection_by_state_needs_a_lockup_state(tmp_path: Path) -> None:
     text = CONVENTIONAL_TOML.read_text().replace(
-        'dbc = "conventional.dbc"', f'dbc = "{FILES / "conventional.dbc"}"'
+        'dbc = "torquecomp_conv.dbc"', f'dbc = "{ROOT / "dbc" / "torquecomp_conv.dbc"}"'
     )
     text = text.replace(
         'lockup_clutch_state = { message = "TCU_1", signal = "LockupState", unit = "1" }\n', ""

@@ -21,21 +21,28 @@ from types import FrameType
 from typing import Any, NoReturn, TextIO
 
 from firmware_py.secoc import FRESHNESS_MAX, KeyFileError, load_key
+from firmware_py.topology import CONVENTIONAL, P2_HYBRID
 from vcan_sim.attacks import VALUE_KINDS, Contract
 from vcan_sim.candump import DEFAULT_EPOCH_S
 from vcan_sim.cliutil import add_bus_options, fail
 from vcan_sim.faults import STREAM_KINDS, Fault, FaultSpecError, parse_faults
 from vcan_sim.frames import (
-    ECU_SIGNALS,
     FRESHNESS_SIGNAL,
     MAC_SIGNAL,
     FramePacker,
     build_packers,
+    ecu_signals,
     load_database,
 )
 from vcan_sim.offline import run_offline
 from vcan_sim.profiles import parse_c_true, parse_grade
-from vcan_sim.scenarios import SCENARIOS, ScenarioConfig, build_simulation, default_duration_s
+from vcan_sim.scenarios import (
+    CONVENTIONAL_SCENARIOS,
+    SCENARIOS,
+    ScenarioConfig,
+    build_simulation,
+    default_duration_s,
+)
 from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour
 
@@ -131,7 +138,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="each ECU but the HCU on a clock of its own, skewed by up to ±PPM (drawn from the seed):"
         " its phase slips against the supervisor's commands (default 0: one clock, fixed phases)",
     )
-    p.add_argument("--grade-percent", default="0", metavar="G|T:G,...", help="road grade, percent")
+    p.add_argument(
+        "--grade-percent",
+        default=None,
+        metavar="G|T:G,...",
+        help="road grade, percent (default: the scenario's own, level but for lockup's 2.5)",
+    )
     p.add_argument("--payload-kg", type=float, default=0.0, metavar="KG", help="payload added to 1900 kg")
     p.add_argument(
         "--gearbox-efficiency", type=float, default=None, metavar="ETA", help="mesh efficiency in every gear"
@@ -183,8 +195,9 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
         _fail("--channel must be a non-empty name without spaces")
     try:
         c_profile = parse_c_true(args.c_true, duration)
-        grade = parse_grade(args.grade_percent)
-        faults = parse_faults(args.fault, tuple(ECU_SIGNALS))
+        grade = parse_grade(args.grade_percent) if args.grade_percent is not None else None
+        topology = CONVENTIONAL if args.scenario in CONVENTIONAL_SCENARIOS else P2_HYBRID
+        faults = parse_faults(args.fault, tuple(ecu_signals(topology)))
     except (ValueError, FaultSpecError) as exc:
         _fail(str(exc))
     if args.interface is None and args.log is None and args.truth is None:
@@ -222,8 +235,9 @@ def _packers(
     """The packers of --dbc (default: the installed contract) and, when a fault of the campaign
     needs them, its coders; a bad DBC is a one-line error."""
     db: Any = None
+    topology = CONVENTIONAL if args.scenario in CONVENTIONAL_SCENARIOS else P2_HYBRID
     if args.dbc is None:
-        db = load_database()
+        db = load_database(topology=topology)
     else:
         path = Path(args.dbc)
         if path.exists() and not path.is_file():  # a FIFO would block the load, a device never end it
@@ -236,7 +250,7 @@ def _packers(
             text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             _fail(f"--dbc {args.dbc}: not a DBC that cantools loads with strict=True ({text})")
     try:
-        packers = build_packers(db)
+        packers = build_packers(db, topology=topology)
     except ValueError as exc:
         _fail(f"--dbc {args.dbc or 'default'}: {exc}")
     if args.key is not None and not any(p.auth is not None for p in packers.values()):

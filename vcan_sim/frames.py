@@ -25,6 +25,7 @@ import cantools
 from firmware_py.generated import compile_source
 from firmware_py.integrity import IntegrityProfile, get_profile
 from firmware_py.secoc import AuthLayout
+from firmware_py.topology import CONVENTIONAL, P2_HYBRID
 
 COUNTER_SIGNAL = "AliveCounter"
 CHECKSUM_SIGNAL = "Checksum"
@@ -37,14 +38,19 @@ FD_BITRATE_SWITCH = True
 FD_FLAGS = 0x1 if FD_BITRATE_SWITCH else 0x0
 
 
-def default_dbc_path() -> Path:
-    """The installed bus contract, `torquecomp_contract/torquecomp_p2.dbc`."""
-    return Path(str(resources.files("torquecomp_contract") / "torquecomp_p2.dbc"))
+#: The installed contract of each topology (package data of `torquecomp_contract`).
+_CONTRACTS = {P2_HYBRID: "torquecomp_p2.dbc", CONVENTIONAL: "torquecomp_conv.dbc"}
 
 
-def load_database(path: Path | None = None) -> Any:
-    """The cantools database of `path` (default: the installed contract), loaded strictly."""
-    return cantools.database.load_file(str(path or default_dbc_path()), strict=True)
+def default_dbc_path(topology: str = P2_HYBRID) -> Path:
+    """The installed bus contract of `topology`: `torquecomp_contract/torquecomp_p2.dbc` for the
+    P2 hybrid, `torquecomp_conv.dbc` for the conventional car."""
+    return Path(str(resources.files("torquecomp_contract") / _CONTRACTS[topology]))
+
+
+def load_database(path: Path | None = None, topology: str = P2_HYBRID) -> Any:
+    """The cantools database of `path` (default: the installed contract of `topology`), loaded strictly."""
+    return cantools.database.load_file(str(path or default_dbc_path(topology)), strict=True)
 
 
 class FramePacker:
@@ -164,7 +170,7 @@ def _limits(signal: Any) -> tuple[float, float, int, int]:
     return scale, offset, lo, hi
 
 
-#: Signals each ECU frame carries, in the order the frame builders supply them.
+#: Signals each ECU frame of the P2 contract carries, in the order the frame builders supply them.
 ECU_SIGNALS: dict[str, tuple[str, ...]] = {
     "ENG_1": ("EngSpeed", "EngTrqNetNom", "EngRunning"),
     "ENG_2": ("EngTrqIndicated", "EngTrqFriction", "IsgTrq"),
@@ -173,17 +179,32 @@ ECU_SIGNALS: dict[str, tuple[str, ...]] = {
     "ABS_1": ("WhlSpdFL", "WhlSpdFR", "WhlSpdRL", "WhlSpdRR"),
     "HCU_1": ("EngClutchState", "HybridMode", "EngClutchTrqCmd"),
 }
+#: The same for the conventional contract (torquecomp_conv.dbc): no motor, ISG or HCU.
+CONVENTIONAL_ECU_SIGNALS: dict[str, tuple[str, ...]] = {
+    "ENG_1": ("EngSpeed", "EngTrqNetNom", "EngRunning"),
+    "ENG_2": ("EngTrqIndicated", "EngTrqFriction"),
+    "TCU_1": ("GearCurrent", "ShiftInProgress", "LockupState", "TurbineSpeed"),
+    "ABS_1": ("WhlSpdFL", "WhlSpdFR", "WhlSpdRL", "WhlSpdRR"),
+}
+_ECU_SIGNALS = {P2_HYBRID: ECU_SIGNALS, CONVENTIONAL: CONVENTIONAL_ECU_SIGNALS}
 
 
-def build_packers(db: Any, profile_name: str = DEFAULT_PROFILE) -> dict[str, FramePacker]:
-    """A packer for every ECU frame the simulator plays, keyed by message name.
+def ecu_signals(topology: str = P2_HYBRID) -> dict[str, tuple[str, ...]]:
+    """The ECU frames (and their signals) the simulator plays for a car of `topology`."""
+    return _ECU_SIGNALS[topology]
+
+
+def build_packers(
+    db: Any, profile_name: str = DEFAULT_PROFILE, topology: str = P2_HYBRID
+) -> dict[str, FramePacker]:
+    """A packer for every ECU frame the simulator plays for a car of `topology`, keyed by message name.
 
     A message with both `FRESHNESS_SIGNAL` and `MAC_SIGNAL` gets a secured frame's packer.
     ValueError (one line) for a DBC that lacks a message or signal or has an unusable layout.
     """
     profile = get_profile(profile_name)
     packers = {}
-    for name, signals in ECU_SIGNALS.items():
+    for name, signals in _ECU_SIGNALS[topology].items():
         try:
             message = db.get_message_by_name(name)
         except KeyError:

@@ -10,11 +10,23 @@ state (a bench's period means); without it, a control period's steps are integra
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
+from firmware_py.topology import CONVENTIONAL, P2_HYBRID
 from vcan_sim import ecus
 from vcan_sim.plant import Plant
 from vcan_sim.profiles import CProfile, GradeProfile
-from vcan_sim.supervisor import HybridSupervisor
+
+
+class Supervisor(Protocol):
+    """What the simulation runs every control period and the buses read: the P2 hybrid's HCU
+    (`vcan_sim.supervisor.HybridSupervisor`) or the conventional car's (`vcan_sim.lockup`)."""
+
+    clutch_state_reported: int
+    hybrid_mode: int
+    clutch_capacity_cmd_nm: float
+
+    def update(self, t_s: float, dt_s: float) -> None: ...
 
 
 class Simulation:
@@ -25,7 +37,7 @@ class Simulation:
         plant: Plant,
         ems: ecus.EngineEcu,
         tcu: ecus.Tcu,
-        supervisor: HybridSupervisor,
+        supervisor: Supervisor,
         c_profile: CProfile,
         grade: GradeProfile,
         control_period_s: float = 0.01,
@@ -54,6 +66,11 @@ class Simulation:
         self._grade_varies = not grade.constant
         #: Called after every plant step with the simulation (None: not called).
         self.on_step: Callable[[Simulation], None] | None = None
+
+    @property
+    def topology(self) -> str:
+        """The powertrain simulated (`firmware_py.topology`): conventional with a converter."""
+        return CONVENTIONAL if self.plant.params.converter is not None else P2_HYBRID
 
     @property
     def t_s(self) -> float:

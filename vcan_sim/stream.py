@@ -45,6 +45,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 from firmware_py.secoc import Signer, default_data_id
+from firmware_py.topology import CONVENTIONAL
 from vcan_sim.attacks import (
     ECU,
     VALUE_KINDS,
@@ -402,6 +403,22 @@ class FrameStream:
         def hcu_1() -> tuple[float, ...]:
             return (float(hcu.clutch_state_reported), float(hcu.hybrid_mode), hcu.clutch_capacity_cmd_nm)
 
+        if sim.topology == CONVENTIONAL:
+
+            def eng_2_conventional() -> tuple[float, ...]:
+                ind = plant.engine_torque_indicated_nm()
+                fr = plant.engine_torque_friction_nm()
+                if plant.engine_speed_rad_s > 0.0:
+                    return (ind + noise_eng_2(0.0, s_nm), fr + noise_eng_2(0.0, s_nm))
+                return (ind, fr)
+
+            def tcu_1_conventional() -> tuple[float, ...]:
+                w = plant.motor_speed_rad_s * RPM_PER_RAD_S  # the turbine: the plant's motor node
+                if w != 0.0:
+                    w += noise_tcu_1(0.0, s_rpm)
+                return (float(tcu.gear), float(tcu.shift_in_progress), float(hcu.clutch_state_reported), w)
+
+            return {"ENG_1": eng_1, "ENG_2": eng_2_conventional, "TCU_1": tcu_1_conventional, "ABS_1": abs_1}
         return {
             "ENG_1": eng_1,
             "ENG_2": eng_2,
