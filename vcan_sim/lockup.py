@@ -19,11 +19,11 @@ All take the control period dt (s) and the time t (s) as arguments.
 
 from __future__ import annotations
 
-from firmware_py.measurement import CLUTCH_LOCKED, CLUTCH_OPEN, CLUTCH_SLIPPING
+from firmware_py.measurement import CLUTCH_LOCKED
 from vcan_sim import ecus
 from vcan_sim.driver import SpeedDriver
 from vcan_sim.plant import Plant
-from vcan_sim.supervisor import SpeedReference, paper_excitation_nm
+from vcan_sim.supervisor import SpeedReference, paper_excitation_nm, reported_clutch_state
 
 # Lock-up phases.
 LU_LOCKED = 0
@@ -78,14 +78,7 @@ class LockupSupervisor:
     def _report(self, dt_s: float) -> None:
         plant = self.plant
         self._locked_time_s = self._locked_time_s + dt_s if plant.engine_clutch_locked else 0.0
-        if self._locked_time_s >= self.LOCK_DEBOUNCE_S:
-            self.clutch_state_reported = CLUTCH_LOCKED
-        elif (
-            plant.engine_clutch_locked or plant.engine_clutch_capacity_nm >= plant.params.lock_capacity_min_nm
-        ):
-            self.clutch_state_reported = CLUTCH_SLIPPING
-        else:
-            self.clutch_state_reported = CLUTCH_OPEN
+        self.clutch_state_reported = reported_clutch_state(plant, self._locked_time_s, self.LOCK_DEBOUNCE_S)
 
     def update(self, t_s: float, dt_s: float) -> None:
         """One control period at time `t_s` (s) of length `dt_s` (s)."""

@@ -49,6 +49,17 @@ def _ramp(x: float) -> float:
     return 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else x
 
 
+def reported_clutch_state(plant: Plant, locked_time_s: float, debounce_s: float) -> int:
+    """The engine clutch's (or lock-up clutch's) state as its controller reports it: LOCKED once the
+    lock has lasted `debounce_s` (s; `locked_time_s` so far), SLIPPING while it is locked for less or
+    has capacity, else OPEN."""
+    if locked_time_s >= debounce_s:
+        return CLUTCH_LOCKED
+    if plant.engine_clutch_locked or plant.engine_clutch_capacity_nm >= plant.params.lock_capacity_min_nm:
+        return CLUTCH_SLIPPING
+    return CLUTCH_OPEN
+
+
 class EngineClutchSequencer:
     """One engine-clutch engagement and release, driving the engine ECU and the capacity command.
 
@@ -212,16 +223,8 @@ class HybridSupervisor:
             self._locked_time_s += dt_s
         else:
             self._locked_time_s = 0.0
-        locked = self._locked_time_s >= self.LOCK_DEBOUNCE_S
-        if locked:
-            self.clutch_state_reported = CLUTCH_LOCKED
-        elif (
-            plant.engine_clutch_locked or plant.engine_clutch_capacity_nm >= plant.params.lock_capacity_min_nm
-        ):
-            self.clutch_state_reported = CLUTCH_SLIPPING
-        else:
-            self.clutch_state_reported = CLUTCH_OPEN
-        return locked
+        self.clutch_state_reported = reported_clutch_state(plant, self._locked_time_s, self.LOCK_DEBOUNCE_S)
+        return self.clutch_state_reported == CLUTCH_LOCKED
 
     def _engine_reported_nm(self) -> float:
         """The engine ECU's nominal net torque as the HCU reads it, N·m."""
