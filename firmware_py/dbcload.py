@@ -11,7 +11,10 @@ loads what production DBCs hold and cantools' strict mode refuses:
   Lenient loading keeps the low 29 bits, the identifier, and bit 31; bits 29-30 are dropped,
   and an identifier that is then above 0x7FF without bit 31 is taken as extended, the only
   frame it can be. Every reference to the message (`CM_`, `BA_`, `VAL_`, `SIG_VALTYPE_`,
-  `BO_TX_BU_`, `SG_MUL_VAL_`) follows. `masked_ids` says what was changed.
+  `BO_TX_BU_`, `SG_MUL_VAL_`) follows (`mask_flagged_ids` returns what was changed);
+- two slips of syntax that break cantools' parser even with `strict=False`, seen in opendbc's
+  files: a message comment without its `BO_` (`CM_ 145 "...";`, read as `CM_ BO_ 145 "...";`), and
+  a `VAL_` line whose closing `;` is missing (`repair_syntax`).
 """
 
 from __future__ import annotations
@@ -59,6 +62,16 @@ def mask_flagged_ids(text: str) -> tuple[str, dict[int, int]]:
     return _ID_REFERENCE.sub(replace, text), changed
 
 
+_COMMENT_WITHOUT_BO = re.compile(r"^([ \t]*CM_[ \t]+)(\d+[ \t]+\")", re.MULTILINE)
+_VAL_WITHOUT_END = re.compile(r"^([ \t]*VAL_[ \t]+\d+[ \t]+\w+.*\")[ \t]*$", re.MULTILINE)
+
+
+def repair_syntax(text: str) -> str:
+    """`text` with a message comment's missing `BO_` supplied and a `VAL_` line's missing `;` added."""
+    text = _COMMENT_WITHOUT_BO.sub(r"\1BO_ \2", text)
+    return _VAL_WITHOUT_END.sub(r"\1 ;", text)
+
+
 def load_dbc(path: Path, strict: bool = True) -> Any:
     """Load the DBC at `path` with cantools, strictly or leniently (the module docstring); any
     failure becomes a `ConfigError`."""
@@ -71,7 +84,7 @@ def load_dbc(path: Path, strict: bool = True) -> Any:
             return cantools.database.load_file(str(path), database_format="dbc", strict=True)
         text = path.read_text(encoding="cp1252", errors="replace")  # cantools' own default for DBCs
         db = cantools.database.Database(strict=False)
-        db.add_dbc_string(mask_flagged_ids(text)[0])
+        db.add_dbc_string(mask_flagged_ids(repair_syntax(text))[0])
         return db
     except FileNotFoundError:
         raise ConfigError(str(path), "", "no such file", "a DBC file") from None

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from firmware_py.config import replace_dbc
-from firmware_py.dbcload import DBC_EXTENDED_BIT, load_dbc, mask_flagged_ids, masked_id
+from firmware_py.dbcload import DBC_EXTENDED_BIT, load_dbc, mask_flagged_ids, masked_id, repair_syntax
 from firmware_py.errors import ConfigError
 
 #: A message ID with bit 30 set, as a tool writes a frame-format flag into it (the 29-bit
@@ -82,6 +82,41 @@ def test_lenient_loading_takes_it_whole(production_dbc: Path) -> None:
     assert flagged.get_signal_by_name("SIG_A").choices[1] == "ONE"
     muxed = db.get_message_by_name("MUXED_BY_CONVENTION")
     assert {s.name for s in muxed.signals} == {"CAN_VERS", "TQ_STND"}
+
+
+def test_lenient_loading_repairs_the_slips_of_syntax_of_opendbcs_files(tmp_path: Path) -> None:
+    """A message comment without `BO_` (as hyundai_kia_generic.dbc's `CM_ 145 "...";`) and a `VAL_`
+    without its `;` (as _toyota_2017.dbc's `VAL_ 865 CLUTCH_RELEASED ...`): cantools refuses both
+    even with strict=False; the lenient loader reads them as meant."""
+    slips = (
+        PRODUCTION_DBC
+        + 'CM_ 291 "a comment without its BO_";\n'
+        + 'VAL_ 291 CAN_VERS 0 "zero" 1 "one"\n'  # the next statement makes cantools trip over it
+        + 'VAL_ 291 TQ_STND 0 "none" ;\n'
+    )
+    path = tmp_path / "slips.dbc"
+    for line in slips.splitlines(True)[-3:-1]:  # each slip alone breaks cantools' parser
+        alone = PRODUCTION_DBC + line + ('VAL_ 291 TQ_STND 0 "none" ;\n' if line.startswith("VAL_") else "")
+        path.write_text(alone)
+        with pytest.raises(ConfigError, match="does not load"):
+            _cantools_lenient(path)
+    path.write_text(slips)
+    db = load_dbc(path, strict=False)
+    muxed = db.get_message_by_name("MUXED_BY_CONVENTION")
+    assert muxed.comment == "a comment without its BO_"
+    assert muxed.get_signal_by_name("CAN_VERS").choices[1] == "one"
+    assert repair_syntax('VAL_ 1 X 0 "a" ;\n') == 'VAL_ 1 X 0 "a" ;\n'  # a whole line stays as it is
+    assert repair_syntax('CM_ BO_ 1 "x";\n') == 'CM_ BO_ 1 "x";\n'
+
+
+def _cantools_lenient(path: Path) -> None:
+    """cantools' own strict=False load of `path`, its failure as a ConfigError (as `load_dbc`'s)."""
+    import cantools
+
+    try:
+        cantools.database.load_file(str(path), strict=False)
+    except Exception as exc:
+        raise ConfigError(str(path), "", f"a DBC that does not load ({exc})", "a DBC") from None
 
 
 def test_lenient_loading_still_refuses_what_is_no_dbc(tmp_path: Path) -> None:
