@@ -35,6 +35,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from . import topology
 from .config import OUTPUT_QUANTITIES, ContractConfig, MessageRule, SignalRef
 from .integrity import IntegrityProfile
 from .measurement import INTEGER_QUANTITIES
@@ -48,7 +49,7 @@ LENGTH, AUTH, CHECKSUM, CONFLICT, COUNTER, NAN, RANGE = range(len(REJECTION_REAS
 EXTENDED_FLAG = 0x8000_0000
 
 #: The parts the nominal net torque is combined from when it is not mapped itself.
-NET_TORQUE_PARTS = ("engine_torque_indicated_nm", "engine_torque_friction_nm", "isg_torque_nm")
+NET_TORQUE_PARTS = topology.NET_TORQUE_PARTS[topology.P2_HYBRID]
 
 #: ``decode(data, t_s) -> accepted``: a message's generated decoder (t_s: receive time, s).
 Decoder = Callable[[bytes | bytearray, float], bool]

@@ -23,6 +23,7 @@ import gzip
 import io
 import itertools
 import logging
+import sys
 import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -136,8 +137,6 @@ def read_frame_blocks(
 
 def _read_stdin(fmt: str, stats: LogStats, channels: ChannelFilter | None) -> Iterator[list[Frame]]:
     """The frames of standard input, a log in format `fmt`; gzip when it starts with gzip's magic."""
-    import sys
-
     raw = sys.stdin.buffer
     stream: IO[bytes] | gzip.GzipFile = raw
     if isinstance(raw, io.BufferedReader) and raw.peek(2)[:2] == _GZIP_MAGIC:

@@ -26,21 +26,26 @@ P2_HYBRID = "p2_hybrid"
 CONVENTIONAL = "conventional"
 TOPOLOGIES = (P2_HYBRID, CONVENTIONAL)
 
-#: Inputs every topology's mapping must supply (the nominal net torque may instead come from its
-#: parts; the driven wheels are the vehicle's).
-_COMMON_REQUIRED = ("engine_speed_rad_s", "engine_running", "gear", "shift_in_progress")
-
-#: Per topology: the inputs its mapping must supply, beyond the common ones.
+#: Per topology: the inputs its mapping must supply, in the order a missing one is reported (the
+#: nominal net torque may instead come from its parts; the driven wheels are the vehicle's).
 REQUIRED_INPUTS: Mapping[str, tuple[str, ...]] = {
     P2_HYBRID: (
-        *_COMMON_REQUIRED[:2],
+        "engine_speed_rad_s",
+        "engine_running",
         "motor_speed_rad_s",
         "motor_torque_nm",
-        *_COMMON_REQUIRED[2:],
+        "gear",
+        "shift_in_progress",
         "gearbox_clutch_engaged",
         "engine_clutch_state",
     ),
-    CONVENTIONAL: (*_COMMON_REQUIRED, "turbine_speed_rad_s"),
+    CONVENTIONAL: (
+        "engine_speed_rad_s",
+        "engine_running",
+        "gear",
+        "shift_in_progress",
+        "turbine_speed_rad_s",
+    ),
 }
 
 #: Per topology: the inputs it does not have (refused in its mapping).

@@ -210,9 +210,9 @@ def _decode(args: argparse.Namespace) -> int:
 def _decode_signals(args: argparse.Namespace) -> int:
     """`dbc decode --dbc FILE` / `--signals`: every frame of a DBC message, one line each."""
     config = config_from(args)
-    dbc = load_dbc(config.contract.dbc, strict=config.contract.dbc_strict)
     # the checks only where a configuration was named: the shipped mapping fits the shipped DBC only
     codec = FrameCodec.from_contract(config.contract, config.vehicle) if args.config else None
+    dbc = codec.dbc if codec is not None else load_dbc(config.contract.dbc, strict=config.contract.dbc_strict)
     decoder = SignalDecoder(
         dbc, args.signals or (), codec, choices=not args.json, period_s=config.loop.period_s
     )
