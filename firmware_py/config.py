@@ -26,7 +26,7 @@ from .laws import LAWS
 from .laws.params import LAW_PARAMS, EstimatorParams, LawParams
 from .measurement import QUANTITY_UNITS
 from .plausibility import PlausibilityParams
-from .topology import CONVENTIONAL, EXTRA_INPUT_UNITS
+from .topology import CONVENTIONAL, EXTRA_INPUT_UNITS, P2_HYBRID
 from .vehicle import VehicleParams
 
 #: Units a mapped signal may carry in the DBC, with their conversion to SI.
@@ -558,11 +558,19 @@ def _file_kind(mode: int) -> str:
     return "a special file"
 
 
-def default_config_path() -> Path:
-    """The shipped configuration for the project's own DBC (package data of `torquecomp_contract`)."""
+#: The shipped configuration of each topology (package data of `torquecomp_contract`).
+_SHIPPED_CONFIGS = {P2_HYBRID: "torquecomp.toml", CONVENTIONAL: "torquecomp_conv.toml"}
+
+
+def default_config_path(topology: str = P2_HYBRID) -> Path:
+    """The shipped configuration for the project's own DBC of `topology` (package data of
+    `torquecomp_contract`): torquecomp.toml for the P2 hybrid, torquecomp_conv.toml for the
+    conventional car; ValueError for an unknown topology."""
     import importlib.resources
 
-    return Path(str(importlib.resources.files("torquecomp_contract") / "torquecomp.toml"))
+    if topology not in _SHIPPED_CONFIGS:
+        raise ValueError(f"unknown topology {topology!r} (choose from {', '.join(_SHIPPED_CONFIGS)})")
+    return Path(str(importlib.resources.files("torquecomp_contract") / _SHIPPED_CONFIGS[topology]))
 
 
 def replace_bus(config: Config, **changes: object) -> Config:

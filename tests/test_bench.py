@@ -25,13 +25,18 @@ def accuracy(tmp_path_factory) -> dict:
 
 def test_accuracy_json_has_the_named_keys(accuracy) -> None:
     cases = accuracy["cases"]
-    assert len(cases) == 3 * 2 * 2  # three paper cases x two tiers x two laws
+    assert len(cases) == 4 * 2 * 2  # three paper cases and a lockup case x two tiers x two laws
     for case in cases:
-        for key in ("scenario", "tier", "law", "c_true", "c0", "seed", "c_final", "abs_error"):
+        for key in ("scenario", "topology", "tier", "law", "c_true", "c0", "seed", "c_final", "abs_error"):
             assert key in case
-        assert case["scenario"] == "paper" and case["tier"] in ("ideal", "production")
+        assert case["tier"] in ("ideal", "production")
         assert case["law"] in ("paper", "filtered_rls")
-    assert {(c["c_true"], c["c0"]) for c in cases} == {(1.0, 0.77), (0.77, 1.0), (1.2, 1.0)}
+    paper = [c for c in cases if c["scenario"] == "paper"]
+    assert {(c["c_true"], c["c0"]) for c in paper} == {(1.0, 0.77), (0.77, 1.0), (1.2, 1.0)}
+    assert {c["topology"] for c in paper} == {"p2_hybrid"}
+    lockup = [c for c in cases if c["scenario"] == "lockup"]
+    assert len(lockup) == 4 and {c["topology"] for c in lockup} == {"conventional"}
+    assert accuracy["conventional_config"].endswith("torquecomp_conv.toml")
 
 
 def test_default_law_beats_the_paper_on_ideal_sensors(accuracy) -> None:
@@ -40,6 +45,17 @@ def test_default_law_beats_the_paper_on_ideal_sensors(accuracy) -> None:
         assert ideal[("filtered_rls", c_true)] <= 0.002
         assert ideal[("filtered_rls", c_true)] < ideal[("paper", c_true)]
     assert accuracy["verdict"]["filtered_rls"]["met"]["ideal_paper_max"] is True
+
+
+def test_the_conventional_car_is_estimated_with_its_own_configuration(accuracy) -> None:
+    """The lockup case runs through the conventional contract and configuration: on ideal sensors
+    the default law ends within the P2 target, on the production tier it adapts and converges."""
+    lockup = {(c["law"], c["tier"]): c for c in accuracy["cases"] if c["scenario"] == "lockup"}
+    assert lockup[("filtered_rls", "ideal")]["abs_error"] <= 0.002
+    assert lockup[("filtered_rls", "ideal")]["abs_error"] < lockup[("paper", "ideal")]["abs_error"]
+    production = lockup[("filtered_rls", "production")]
+    assert production["adapt_periods"] == 3 and production["abs_error"] < 0.03
+    assert accuracy["verdict"]["filtered_rls"]["met"]["ideal_lockup_max"] is True
 
 
 def test_short_hil_run_on_the_virtual_bus(tmp_path) -> None:

@@ -10,6 +10,7 @@ import pytest
 from firmware_py.vehicle import VehicleParams
 from torquecomp_tools.bench.accuracy import (
     TUNING_CYCLE_SEEDS,
+    TUNING_LOCKUP_SEEDS,
     TUNING_PAPER_SEEDS,
     VALIDATION_FIRST_SEED,
     cases_for,
@@ -143,7 +144,11 @@ def test_the_validation_set_is_large_and_disjoint_from_the_tuning_set() -> None:
     validation = cases_for(quick=False, validation=True)
     paper = [c for c in validation if c.scenario == "paper"]
     assert len(paper) >= 216
-    assert {c.seed for c in tuning} == set(TUNING_PAPER_SEEDS) | set(TUNING_CYCLE_SEEDS)
+    assert len([c for c in validation if c.scenario == "lockup"]) >= 72
+    assert {c.topology for c in validation if c.scenario == "lockup"} == {"conventional"}
+    assert {c.seed for c in tuning} == set(TUNING_PAPER_SEEDS) | set(TUNING_CYCLE_SEEDS) | set(
+        TUNING_LOCKUP_SEEDS
+    )
     assert min(c.seed for c in validation) >= VALIDATION_FIRST_SEED > max(c.seed for c in tuning)
     for label in ("wltc", "udds+300kg", "us06+grade", "hwfet+2%", "wltc-ageing"):
         assert len({c.seed for c in validation if c.name == label}) >= 3
@@ -157,6 +162,16 @@ def test_bench_accuracy_refuses_a_bad_clock_skew(capsys: pytest.CaptureFixture[s
     with pytest.raises(SystemExit) as info:
         main(["bench", "accuracy", "--clock-skew-ppm", "-3"])
     assert info.value.code == 2 and "must lie in [0, 10000]" in capsys.readouterr().err
+
+
+def test_bench_accuracy_refuses_a_conventional_config_of_another_topology(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from firmware_py.cli import main
+    from firmware_py.config import default_config_path
+
+    code = main(["bench", "accuracy", "--quick", "--conventional-config", str(default_config_path())])
+    assert code == 2 and "topology is 'p2_hybrid', not 'conventional'" in capsys.readouterr().err
 
 
 def test_bench_draws_holds_one_draw_and_stays_on_tuning_seeds(shipped_config) -> None:

@@ -59,6 +59,12 @@ def conventional_vehicle() -> VehicleParams:
     return VehicleParams(topology=CONVENTIONAL, pump_inertia_kg_m2=0.08, turbine_inertia_kg_m2=0.04)
 
 
+def default_grade(name: str) -> GradeProfile:
+    """The road of scenario `name` unless a run names its own: level, but for `lockup`'s
+    `LOCKUP_GRADE_PERCENT` uphill."""
+    return GradeProfile(((0.0, LOCKUP_GRADE_PERCENT),)) if name == LOCKUP else GradeProfile()
+
+
 def default_duration_s(name: str) -> float:
     """The natural length of scenario `name`, s; KeyError for an unknown name."""
     if name in _PAPER_LIKE or name == LOCKUP:
@@ -106,10 +112,7 @@ def build_simulation(
     if config.gearbox_efficiency is not None:
         p = replace(p, gear_efficiencies=(config.gearbox_efficiency,) * len(p.gear_ratios))
     duration = config.run_duration_s()
-    if config.grade is not None:
-        grade = config.grade
-    else:
-        grade = GradeProfile(((0.0, LOCKUP_GRADE_PERCENT),)) if config.name == LOCKUP else GradeProfile()
+    grade = config.grade if config.grade is not None else default_grade(config.name)
     c_profile = config.c_true if config.c_true is not None else CProfile(1.0, 1.0, duration)
     plant = Plant(p, dt_s, config.payload_kg)
     ems = ecus.EngineEcu(p)

@@ -28,13 +28,21 @@ def add_parser(sub: Any) -> None:
     p = actions.add_parser("accuracy", help="the paper's law and the default law on every case, both tiers")
     add_config_option(p, dbc=False)
     p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
-    p.add_argument("--quick", action="store_true", help="paper cases, one seed (a smoke run)")
+    p.add_argument(
+        "--conventional-config",
+        metavar="FILE",
+        help="the configuration of the conventional car's lockup cases (default: the shipped "
+        "torquecomp_conv.toml); --config is the P2 cases'",
+    )
+    p.add_argument(
+        "--quick", action="store_true", help="paper cases and one lockup case, one seed (a smoke run)"
+    )
     p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
     p.add_argument(
         "--validation",
         action="store_true",
         help="the validation set (seeds from 200001, never used while designing: 216 paper runs, "
-        "3 seeds per drive cycle and ageing) instead of the tuning set",
+        "72 lockup runs, 3 seeds per drive cycle and ageing) instead of the tuning set",
     )
     p.add_argument(
         "--clock-skew-ppm",
@@ -225,9 +233,20 @@ def _skew_ppm(text: str) -> float:
 
 
 def _accuracy(args: argparse.Namespace) -> int:
+    from firmware_py.config import load_config
+
     from .accuracy import main
 
-    return main(config_from(args), args.json, args.quick, args.jobs, args.validation, args.clock_skew_ppm)
+    conventional = load_config(args.conventional_config) if args.conventional_config else None
+    return main(
+        config_from(args),
+        args.json,
+        args.quick,
+        args.jobs,
+        args.validation,
+        args.clock_skew_ppm,
+        conventional_config=conventional,
+    )
 
 
 def _draws(args: argparse.Namespace) -> int:

@@ -2,8 +2,9 @@
 
 Cases (`cases_for`): the paper's scenario with true C 1.0 (from Ĉ₀ 0.77), 0.77 and 1.2 (from
 Ĉ₀ 1.0), several seeds; the four drive cycles with shifts, mode changes, grade and payload;
-and ageing, C drifting from 1.00 to 0.85 over a WLTC drive. Each simulation runs once and
-serves both tiers and both laws; simulations run in parallel, one per core.
+ageing, C drifting from 1.00 to 0.85 over a WLTC drive; and the conventional car's `lockup`
+scenario with the paper's three (C, Ĉ₀), run with the conventional configuration. Each simulation
+runs once and serves both tiers and both laws; simulations run in parallel, one per core.
 """
 
 from __future__ import annotations
@@ -13,13 +14,17 @@ import math
 import multiprocessing
 import os
 import statistics
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
-from firmware_py.config import Config
+from firmware_py.config import Config, default_config_path, load_config
 from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.progress import Progress
+from firmware_py.topology import CONVENTIONAL, TOPOLOGIES
+from vcan_sim.cycles import CYCLE_FILES
+from vcan_sim.scenarios import LOCKUP
 
 from .bound import TrackingBound, crb_from_information
 from .cases import Case, metrics, run_ideal, run_information, run_production, run_tracking_bound, simulate
@@ -35,6 +40,8 @@ TIERS = ("ideal", "production")
 TARGETS = {
     "ideal_paper_max": 0.002,
     "production_paper_median": 0.005,
+    "ideal_lockup_max": 0.002,
+    "production_lockup_median": 0.005,
     "production_paper_max": 0.01,
     "production_paper_efficiency": 1.1,
     "production_paper_bias_sigma": 0.3,
@@ -51,8 +58,14 @@ TUNING_CYCLE_SEEDS = (1,)
 VALIDATION_FIRST_SEED = 200_001
 VALIDATION_PAPER_SEEDS = tuple(range(VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + 72))
 VALIDATION_CYCLE_SEEDS = tuple(range(VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + 3))
+#: The conventional car's `lockup` cases, the paper's (C, Ĉ₀), on 12 tuning seeds and 24
+#: validation seeds (72 runs) of the same ranges.
+TUNING_LOCKUP_SEEDS = tuple(range(1, 13))
+VALIDATION_LOCKUP_SEEDS = tuple(range(VALIDATION_FIRST_SEED, VALIDATION_FIRST_SEED + 24))
 #: The paper cases: (true C, Ĉ₀).
 PAPER_CASES = ((1.0, 0.77), (0.77, 1.0), (1.2, 1.0))
+#: The scenarios whose runs count as drive cycles in the verdict (ageing aside).
+CYCLE_SCENARIOS = frozenset(CYCLE_FILES)
 
 
 def _cycle_cases(seed: int) -> list[Case]:
@@ -69,7 +82,8 @@ def _cycle_cases(seed: int) -> list[Case]:
 
 def cases_for(quick: bool, validation: bool = False, clock_skew_ppm: float = 0.0) -> list[Case]:
     """The case list: the tuning set, or with `validation` the validation set; `quick` keeps one
-    seed of the paper cases (for tests); the ECUs' clocks skewed by up to `clock_skew_ppm`.
+    seed of the paper cases and one `lockup` case (for tests); the ECUs' clocks skewed by up to
+    `clock_skew_ppm`.
 
     Twelve tuning seeds per paper case: the production tier's spread (σ ≈ 0.007) makes the median
     of nine runs move by ±0.003 between builds whose 36-run statistics agree."""
@@ -77,15 +91,38 @@ def cases_for(quick: bool, validation: bool = False, clock_skew_ppm: float = 0.0
     cycle_seeds = VALIDATION_CYCLE_SEEDS if validation else TUNING_CYCLE_SEEDS
     if quick:
         paper_seeds = paper_seeds[:1]
+    lockup_seeds = VALIDATION_LOCKUP_SEEDS if validation else TUNING_LOCKUP_SEEDS
     cases = [Case("paper", c, c0, seed) for c, c0 in PAPER_CASES for seed in paper_seeds]
-    if not quick:
+    if quick:
+        cases.append(Case(LOCKUP, *PAPER_CASES[0], lockup_seeds[0]))
+    else:
+        cases += [Case(LOCKUP, c, c0, seed) for c, c0 in PAPER_CASES for seed in lockup_seeds]
         for seed in cycle_seeds:
             cases += _cycle_cases(seed)
     return [dataclasses.replace(c, clock_skew_ppm=clock_skew_ppm) for c in cases]
 
 
-def evaluate(config: Config, case: Case) -> list[dict[str, Any]]:
-    """Simulate `case` once; run every law on every tier; one result row each."""
+def configs_for(config: Config, conventional_config: Config | None = None) -> dict[str, Config]:
+    """The configuration of each topology's cases: `config` for its own topology, the other's
+    `conventional_config` (a conventional car's) or the shipped one (`default_config_path`)."""
+    out = {config.vehicle.topology: config}
+    if conventional_config is not None:
+        found = conventional_config.vehicle.topology
+        if found != CONVENTIONAL:
+            raise ValueError(
+                f"{conventional_config.source}: [vehicle] topology is {found!r}, not {CONVENTIONAL!r}"
+            )
+        out[CONVENTIONAL] = conventional_config
+    for topology in TOPOLOGIES:
+        if topology not in out:
+            out[topology] = load_config(default_config_path(topology))
+    return out
+
+
+def evaluate(configs: Config | dict[str, Config], case: Case) -> list[dict[str, Any]]:
+    """Simulate `case` once; run every law on every tier with the configuration of the case's
+    topology (`configs_for`; a single Config serves its own topology); one result row each."""
+    config = configs if isinstance(configs, Config) else configs[case.topology]
     run = simulate(case)
     rows = []
     for tier in TIERS:
@@ -94,6 +131,7 @@ def evaluate(config: Config, case: Case) -> list[dict[str, Any]]:
             traj = run_ideal(config, run, law) if tier == "ideal" else run_production(config, run, law)
             row: dict[str, Any] = {
                 "scenario": case.scenario,
+                "topology": case.topology,
                 "case": case.name,
                 "tier": tier,
                 "law": law,
@@ -101,7 +139,7 @@ def evaluate(config: Config, case: Case) -> list[dict[str, Any]]:
                 "c_start": case.c_true,
                 "c0": case.c0,
                 "seed": case.seed,
-                "grade": [list(p) for p in case.grade],
+                "grade": [list(p) for p in case.road().points],
                 "payload_kg": case.payload_kg,
                 "adapt_periods": traj.adapt_periods,
                 "adapting_steps": traj.adapting_steps,
@@ -117,7 +155,7 @@ def evaluate(config: Config, case: Case) -> list[dict[str, Any]]:
                 row["crb_sigma_locked"] = crb_from_information(
                     run_information(config, run, traj, locked=True)
                 )
-                if case.scenario != "paper":
+                if case.scenario in CYCLE_SCENARIOS:
                     row.update(_tracking_figures(run_tracking_bound(config, traj, info)))
             rows.append(row)
     return rows
@@ -145,7 +183,7 @@ def chance_within(limit: float, sigma: float | None) -> float | None:
     return math.erf(limit / (sigma * math.sqrt(2.0)))
 
 
-def _worker(args: tuple[Config, Case]) -> list[dict[str, Any]]:
+def _worker(args: tuple[dict[str, Config], Case]) -> list[dict[str, Any]]:
     return evaluate(*args)
 
 
@@ -155,8 +193,12 @@ def run_accuracy(
     jobs: int | None = None,
     validation: bool = False,
     clock_skew_ppm: float = 0.0,
+    conventional_config: Config | None = None,
 ) -> dict[str, Any]:
-    """Every case of the tuning (or validation) set, in parallel; the JSON object of the bench."""
+    """Every case of the tuning (or validation) set, in parallel; the JSON object of the bench.
+    The P2 cases run with `config`, the conventional ones with `conventional_config` (default:
+    the shipped torquecomp_conv.toml)."""
+    configs = configs_for(config, conventional_config)
     cases = cases_for(quick, validation, clock_skew_ppm)
     jobs = jobs or min(len(cases), os.cpu_count() or 1)
     rows: list[dict[str, Any]] = []
@@ -164,11 +206,11 @@ def run_accuracy(
     progress = Progress(len(cases), "accuracy")
     if jobs == 1:
         for case in cases:
-            rows += evaluate(config, case)
+            rows += evaluate(configs, case)
             progress.advance()
     else:
         with multiprocessing.get_context("fork").Pool(jobs) as pool:
-            for result in pool.imap_unordered(_worker, [(config, c) for c in cases]):
+            for result in pool.imap_unordered(_worker, [(configs, c) for c in cases]):
                 rows += result
                 progress.advance()
     progress.close()
@@ -192,6 +234,7 @@ def run_accuracy(
         "wall_s": time.perf_counter() - start,
         "machine": machine_info(),
         "config": str(config.source),
+        "conventional_config": str(configs[CONVENTIONAL].source),
     }
 
 
@@ -209,12 +252,14 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 and (
                     r["scenario"] == scenario
                     if scenario
-                    else (cycles and r["scenario"] != "paper" and not r["case"].endswith("ageing"))
+                    else (cycles and r["scenario"] in CYCLE_SCENARIOS and not r["case"].endswith("ageing"))
                 )
             ]
 
         ideal = errs("ideal", "paper")
         prod = errs("production", "paper")
+        lockup_ideal = errs("ideal", LOCKUP)
+        lockup_prod = errs("production", LOCKUP)
         cyc = errs("production", cycles=True)
 
         def ageing_figure(tier: str, key: str, law: str = law) -> list[float]:
@@ -234,6 +279,9 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
         paper = family_figures(
             [r for r in rows if r["law"] == law and r["tier"] == "production" and r["scenario"] == "paper"]
         )
+        lockup = family_figures(
+            [r for r in rows if r["law"] == law and r["tier"] == "production" and r["scenario"] == LOCKUP]
+        )
         figures: dict[str, Any] = {
             "ideal_paper_max": max(ideal) if ideal else None,
             "production_paper_median": statistics.median(prod) if prod else None,
@@ -243,6 +291,13 @@ def verdict(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "production_paper_bias": paper["bias"],
             "production_paper_sigma": paper["sigma"],
             "production_paper_crb_sigma": paper["crb_sigma"],
+            "ideal_lockup_max": max(lockup_ideal) if lockup_ideal else None,
+            "production_lockup_median": statistics.median(lockup_prod) if lockup_prod else None,
+            "production_lockup_max": max(lockup_prod) if lockup_prod else None,
+            "production_lockup_efficiency": lockup["efficiency"],
+            "production_lockup_bias": lockup["bias"],
+            "production_lockup_sigma": lockup["sigma"],
+            "production_lockup_crb_sigma": lockup["crb_sigma"],
             "drive_cycle_max": max(cyc) if cyc else None,
             "ageing_after_300s_max": max(ageing) if ageing else None,
             # beside the targets (which the bench reads on the production tier): the ideal tier,
@@ -275,7 +330,9 @@ def _bound_figures(rows: list[dict[str, Any]], held_floor: float | None) -> dict
     σ gets, and the chance that even it meets the target there), and the constant-C bound on
     every locked step, the lock transients included (docs/laws.md section 7)."""
     mine = [
-        r for r in rows if r["law"] == DEFAULT_LAW and r["tier"] == "production" and r["scenario"] != "paper"
+        r
+        for r in rows
+        if r["law"] == DEFAULT_LAW and r["tier"] == "production" and r["scenario"] in CYCLE_SCENARIOS
     ]
     ageing = [r for r in mine if r["case"].endswith("ageing")]
     cycles = [r for r in mine if not r["case"].endswith("ageing")]
@@ -337,9 +394,14 @@ def family_figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def _family(row: dict[str, Any]) -> str:
-    if row["scenario"] == "paper":
-        return f"paper C {row['c_true']:.2f} from {row['c0']:.2f}"
+    if row["scenario"] in _PAPER_LIKE_FAMILIES:
+        return f"{row['scenario']} C {row['c_true']:.2f} from {row['c0']:.2f}"
     return str(row["case"])
+
+
+#: The scenarios whose runs form a family per (C, Ĉ₀) and one of all three: the P2 car's `paper`
+#: and the conventional car's `lockup`.
+_PAPER_LIKE_FAMILIES = ("paper", LOCKUP)
 
 
 def families(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -352,8 +414,8 @@ def families(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             groups: dict[str, list[dict[str, Any]]] = {}
             for r in mine:
                 groups.setdefault(_family(r), []).append(r)
-                if r["scenario"] == "paper":
-                    groups.setdefault("paper (all)", []).append(r)
+                if r["scenario"] in _PAPER_LIKE_FAMILIES:
+                    groups.setdefault(f"{r['scenario']} (all)", []).append(r)
             for name, group in groups.items():
                 out.append({"family": name, "law": law, "tier": tier, **family_figures(group)})
     return out
@@ -367,9 +429,14 @@ def families_table(result: dict[str, Any], tier: str = "production") -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
-    def rank(f: dict[str, Any]) -> int:  # the paper cases, then all of them, then the cycles
+    def rank(f: dict[str, Any]) -> int:  # the paper cases, all of them, the lockup cases, all, the cycles
         name = str(f["family"])
-        return 0 if name.startswith("paper C") else (1 if name == "paper (all)" else 2)
+        for i, scenario in enumerate(_PAPER_LIKE_FAMILIES):
+            if name.startswith(f"{scenario} C"):
+                return 2 * i
+            if name == f"{scenario} (all)":
+                return 2 * i + 1
+        return 2 * len(_PAPER_LIKE_FAMILIES)
 
     # from the runs themselves, so that a figure added to `family_figures` needs no new run
     chosen = [f for f in families(result.get("cases", [])) if f["tier"] == tier]
@@ -489,9 +556,20 @@ def main(
     jobs: int | None,
     validation: bool = False,
     clock_skew_ppm: float = 0.0,
+    conventional_config: Config | None = None,
 ) -> int:
+    try:
+        configs = configs_for(config, conventional_config)
+    except ValueError as exc:
+        print(f"torquecomp bench accuracy: {exc}", file=sys.stderr)
+        return 2
     result = run_accuracy(
-        config, quick=quick, jobs=jobs, validation=validation, clock_skew_ppm=clock_skew_ppm
+        config,
+        quick=quick,
+        jobs=jobs,
+        validation=validation,
+        clock_skew_ppm=clock_skew_ppm,
+        conventional_config=configs[CONVENTIONAL],
     )
     print(families_table(result) if validation else table(result))
     if validation:

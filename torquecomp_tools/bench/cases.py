@@ -31,12 +31,13 @@ from firmware_py.laws import DEFAULT_LAW
 from firmware_py.loop import NullSink, replay_frames
 from firmware_py.measurement import CLUTCH_LOCKED, INTEGER_QUANTITIES, QUANTITY_UNITS, Measurement
 from firmware_py.replay import RecordingLoop
+from firmware_py.topology import CONVENTIONAL, P2_HYBRID
 from firmware_py.wiring import build_compensator, with_estimator_overrides
 from vcan_sim.candump import DEFAULT_EPOCH_S
 from vcan_sim.frames import build_packers, load_database
 from vcan_sim.ideal import fill_measurement
 from vcan_sim.profiles import CProfile, GradeProfile
-from vcan_sim.scenarios import ScenarioConfig, build_simulation
+from vcan_sim.scenarios import CONVENTIONAL_SCENARIOS, ScenarioConfig, build_simulation, default_grade
 from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
 
@@ -105,7 +106,8 @@ class Case:
     seed: int
     c_end: float | None = None
     duration_s: float | None = None
-    grade: tuple[tuple[float, float], ...] = ((0.0, 0.0),)
+    #: (t s, grade %) points (`GradeProfile`); None: the scenario's own road (`default_grade`).
+    grade: tuple[tuple[float, float], ...] | None = None
     payload_kg: float = 0.0
     label: str = ""
     timing_seed: int | None = None  # the ECU timing's draw, if not `seed`'s (EcuBehaviour)
@@ -116,6 +118,15 @@ class Case:
     @property
     def name(self) -> str:
         return self.label or self.scenario
+
+    def road(self) -> GradeProfile:
+        """The road's grade against time: `grade`, or the scenario's own."""
+        return default_grade(self.scenario) if self.grade is None else GradeProfile(self.grade)
+
+    @property
+    def topology(self) -> str:
+        """The powertrain the scenario plays (`firmware_py.topology`)."""
+        return CONVENTIONAL if self.scenario in CONVENTIONAL_SCENARIOS else P2_HYBRID
 
 
 @dataclass(slots=True)
@@ -134,7 +145,7 @@ class SimRun:
 def build_case(case: Case) -> tuple[Simulation, CProfile, float]:
     """The simulation of `case` (scenario, grade, payload, C's profile), the profile and the run's
     length, s."""
-    scenario = ScenarioConfig(case.scenario, case.duration_s, None, GradeProfile(case.grade), case.payload_kg)
+    scenario = ScenarioConfig(case.scenario, case.duration_s, None, case.road(), case.payload_kg)
     total = scenario.run_duration_s()
     c_end = case.c_true if case.c_end is None else case.c_end
     c_profile = CProfile(case.c_true, c_end, total)
@@ -156,7 +167,8 @@ def simulate(case: Case, ideal: bool = True) -> SimRun:
         noise_per_message=case.noise_per_message,
         clock_skew_ppm=case.clock_skew_ppm,
     )
-    stream = FrameStream(sim, build_packers(load_database()), behaviour)
+    db = load_database(topology=case.topology)
+    stream = FrameStream(sim, build_packers(db, topology=case.topology), behaviour)
     m = Measurement()
     run = SimRun(case, [], [])
     means = PeriodMean()
@@ -241,20 +253,26 @@ def _lsb(db: Any, message: str, signal: str) -> float:
     return float(db.get_message_by_name(message).get_signal_by_name(signal).scale)
 
 
+#: Per topology, the shipped contract's signal of the gearbox input speed ω_t (the motor's, the
+#: turbine's; `firmware_py.topology`).
+_INPUT_SPEED_SIGNAL = {P2_HYBRID: ("MOT_1", "MotSpeed"), CONVENTIONAL: ("TCU_1", "TurbineSpeed")}
+
+
 def run_information(config: Config, run: SimRun, traj: Trajectory, locked: bool = False) -> array[float]:
     """The Fisher information about C of each step of `traj` (a production trajectory;
     `bound.step_information`): the run's true map torque and gear at the steps it adapted on (with
     `locked`: at every step the plant's engine clutch was locked in gear, no shift, the engine
     running, the lock transients included), the production tier's sensor noise (the contract's
-    wheel- and motor-speed LSBs, vcan-sim's default dither)."""
+    wheel- and gearbox-input-speed LSBs, vcan-sim's default dither)."""
     vehicle = config.vehicle
     params = config.law_params.get(DEFAULT_LAW)
     all_wheels = bool(getattr(params, "use_all_wheels", False))
-    db = load_database()
+    topology = run.case.topology
+    db = load_database(topology=topology)
     noise = SensorNoise.quantised(
         EcuBehaviour(seed=run.case.seed).noise,  # the production tier's ECUs: the default dither
         _lsb(db, "ABS_1", "WhlSpdFL"),
-        _lsb(db, "MOT_1", "MotSpeed"),
+        _lsb(db, *_INPUT_SPEED_SIGNAL[topology]),
         vehicle.wheel_radius_m,
         wheels=4 if all_wheels else len(vehicle.driven_wheels),
     )
