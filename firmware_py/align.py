@@ -24,6 +24,7 @@ codec's decoders are: a generic loop over the quantities cost 10 µs per step.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from .generated import compile_source
@@ -59,6 +60,9 @@ COPIED: tuple[str, ...] = (
 )
 
 _NAN = float("nan")
+#: The shortest gap between two frames of one message a deep history (`SampleAligner.depth_for`)
+#: is sized for, s: a road car's wheel speeds came 3 ms apart at their 1st percentile.
+MIN_GAP_S = 0.002
 
 AlignFunction = Callable[[Measurement, float, Measurement], None]
 
@@ -113,24 +117,151 @@ def _source() -> str:
     return "\n".join(lines) + "\n"
 
 
+def _deep_source(depth: int) -> str:
+    """The generated `make()` of an aligner that keeps each group's last `depth` samples (a ring
+    of preallocated lists) and interpolates between the two around the instant, wherever in the
+    history they are: for a delay longer than a message's gaps. The oldest kept sample is held
+    for an instant before it; a bracket wider than `max_span` gives its later sample."""
+    lines = ["def make():"]
+    emit = lines.append
+    cells = []
+    k = 0
+    for g, (_attribute, quantities) in enumerate(GROUPS):
+        emit(f"    tr{g} = [nan] * {depth}")
+        emit(f"    h{g} = 0")
+        emit(f"    n{g} = 0")
+        cells += [f"h{g}", f"n{g}"]
+        for _ in quantities:
+            emit(f"    vr{k} = [0.0] * {depth}")
+            k += 1
+    emit("    def align(src, t_s, dst):")
+    emit(f"        nonlocal {', '.join(cells)}")
+    emit("        t = t_s - delay")
+    i = 0
+    for g, (attribute, quantities) in enumerate(GROUPS):
+        pairs = list(zip(quantities, range(i, i + len(quantities)), strict=True))
+        i += len(quantities)
+        emit(f"        tg = src.{attribute}")
+        emit("        if tg != tg:  # no receive time: as received")
+        lines.extend(f"            dst.{q} = src.{q}" for q, _ in pairs)
+        emit(f"            dst.{attribute} = nan")
+        emit("        else:")
+        emit(f"            if tg != tr{g}[h{g}]:  # a new sample")
+        emit(f"                h{g} = (h{g} + 1) % {depth}")
+        emit(f"                tr{g}[h{g}] = tg")
+        for q, j in pairs:
+            emit(f"                vr{j}[h{g}] = src.{q}")
+        emit(f"                if n{g} < {depth}:")
+        emit(f"                    n{g} += 1")
+        emit(f"            a = h{g}  # the sample at or after the instant (the newest, to begin with)")
+        emit("            b = -1  # the one before it, once found")
+        emit("            if t < tg:")
+        emit(f"                for back in range(1, n{g}):")
+        emit(f"                    p = (h{g} - back) % {depth}")
+        emit(f"                    if tr{g}[p] <= t:")
+        emit("                        b = p")
+        emit("                        break")
+        emit("                    a = p")
+        emit("            if b < 0:  # the instant after the newest, or before the oldest: held")
+        lines.extend(f"                dst.{q} = vr{j}[a]" for q, j in pairs)
+        emit("            else:")
+        emit(f"                span = tr{g}[a] - tr{g}[b]")
+        emit("                if 0.0 < span <= max_span:")
+        emit(f"                    w = (t - tr{g}[b]) / span")
+        lines.extend(f"                    dst.{q} = vr{j}[b] + w * (vr{j}[a] - vr{j}[b])" for q, j in pairs)
+        emit("                else:  # a gap: the later sample")
+        lines.extend(f"                    dst.{q} = vr{j}[a]" for q, j in pairs)
+        emit(f"            dst.{attribute} = t")
+    lines.extend(f"        dst.{name} = src.{name}" for name in COPIED)
+    emit("    return align")
+    return "\n".join(lines) + "\n"
+
+
 class SampleAligner:
     """Evaluates the continuous inputs at t_s - `delay_s` (see the module docstring).
 
     Attributes:
         delay_s: how far behind the step the inputs are taken, s (fixed at construction).
         max_span_s: two samples further apart than this are not interpolated between, s.
+        depth: the samples kept per message group: 2 (the last two), or more for a delay longer
+            than a message's gaps (`depth_for`), the instant then found in that history.
         align: `align(src, t_s, dst)` fills `dst` from `src` for the step at `t_s` (s, the
             loop's clock); generated straight-line code.
     """
 
-    __slots__ = ("align", "delay_s", "max_span_s")
+    __slots__ = ("align", "delay_s", "depth", "max_span_s")
 
-    def __init__(self, delay_s: float, max_span_s: float = 0.1) -> None:
+    def __init__(self, delay_s: float, max_span_s: float = 0.1, depth: int = 2) -> None:
         if not 0.0 <= delay_s < max_span_s:
             raise ValueError("delay_s: must lie in [0, max_span_s)")
+        if depth < 2:
+            raise ValueError("depth: must be at least 2 (samples)")
         self.delay_s = delay_s
         self.max_span_s = max_span_s
+        self.depth = depth
         namespace: dict[str, object] = {"delay": delay_s, "max_span": max_span_s, "nan": _NAN}
-        compile_source(_source(), "align", "", namespace)
+        compile_source(_source() if depth == 2 else _deep_source(depth), "align", "", namespace)
         make: Callable[[], AlignFunction] = namespace["make"]  # type: ignore[assignment]
         self.align: AlignFunction = make()
+
+    @staticmethod
+    def depth_for(delay_s: float, cycle_s: float, min_gap_s: float = MIN_GAP_S) -> int:
+        """The samples to keep for an alignment delay of `delay_s` (s): the last two when it is
+        no longer than the slowest message's cycle `cycle_s` (s; the default delay), else enough
+        for frames `min_gap_s` (s) apart to reach back beyond it."""
+        if delay_s <= cycle_s + 1e-9:
+            return 2
+        return 2 + math.ceil(delay_s / min_gap_s)
+
+
+#: The discrete states `StateDelay` holds back, in its ring's order.
+DELAYED_STATES: tuple[str, ...] = (
+    "engine_running",
+    "gear",
+    "shift_in_progress",
+    "gearbox_clutch_engaged",
+    "engine_clutch_state",
+)
+
+
+class StateDelay:
+    """Holds the discrete states (`DELAYED_STATES`) back by a whole number of loop steps.
+
+    The aligner takes the continuous inputs one alignment delay behind the step and copies the
+    states as received, so the states lead the values by the delay; the enable logic (the clutch
+    lock's debounce, the hold times around shifts) was designed with them one period ahead, the
+    default delay of a contract whose slowest message comes every period. With a longer delay
+    (`[loop] align_delay_s`, frames at irregular gaps) the states are held back by the delay less
+    one period, in steps (`steps_for`), so that they lead by that one period again and a lock does
+    not reach back into the slip before it. No allocation per step: a ring of fixed size.
+    """
+
+    __slots__ = ("_index", "_ring", "steps")
+
+    def __init__(self, steps: int) -> None:
+        if steps < 0:
+            raise ValueError("steps: must be at least 0")
+        self.steps = steps
+        self._ring = [[0] * len(DELAYED_STATES) for _ in range(steps)]
+        self._index = 0
+
+    @staticmethod
+    def steps_for(delay_s: float, period_s: float) -> int:
+        """The steps to hold the states back for an alignment delay of `delay_s` (s) at a loop
+        period of `period_s` (s): the delay less one period, rounded to steps, at least 0."""
+        return max(0, round(delay_s / period_s) - 1)
+
+    def apply(self, m: Measurement) -> None:
+        """Replace `m`'s states by those of `steps` calls ago (the first `steps` calls: zeros, the
+        states of a bus not heard yet), keeping the current ones for later."""
+        if not self.steps:
+            return
+        slot = self._ring[self._index]
+        self._index = (self._index + 1) % self.steps
+        old = slot[0], slot[1], slot[2], slot[3], slot[4]
+        slot[0] = m.engine_running
+        slot[1] = m.gear
+        slot[2] = m.shift_in_progress
+        slot[3] = m.gearbox_clutch_engaged
+        slot[4] = m.engine_clutch_state
+        m.engine_running, m.gear, m.shift_in_progress, m.gearbox_clutch_engaged, m.engine_clutch_state = old

@@ -256,10 +256,17 @@ class LoopConfig:
     #: SCHED_FIFO priority of the loop's thread (1-99), 0 for normal scheduling. The reader and
     #: saver threads keep normal scheduling. Refused (no permission): a warning, normal scheduling.
     realtime_priority: int = 10
+    #: How far behind the step the inputs are taken, all at one instant (`firmware_py.align`), s;
+    #: 0: the longest cycle time of the messages carrying them. A car whose frames come at
+    #: irregular gaps needs the longest gap (the instant must lie between a quantity's last two
+    #: samples).
+    align_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not 0.0005 <= self.period_s <= 1.0:
             raise ValueError("period_s: must be between 0.0005 and 1 s")
+        if not 0.0 <= self.align_delay_s <= 0.5:
+            raise ValueError("align_delay_s: must be 0 (the longest cycle time) or up to 0.5 s")
         if not 0 <= self.realtime_priority <= 99:
             raise ValueError("realtime_priority: must be 0 (off) or a SCHED_FIFO priority 1-99")
 

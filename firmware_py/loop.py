@@ -24,7 +24,7 @@ import math
 from collections.abc import Iterable
 from typing import Protocol
 
-from .align import ALIGNED, SampleAligner
+from .align import ALIGNED, SampleAligner, StateDelay
 from .candump import MAX_TIMESTAMP_S
 from .codec import FrameCodec
 from .estimator import Estimator
@@ -125,6 +125,7 @@ class CompensatorLoop:
         period_s: float,
         sink: FrameSink,
         plausibility: PlausibilityCheck | None = None,
+        align_delay_s: float = 0.0,
     ) -> None:
         self.codec = codec
         self.plausibility = plausibility
@@ -156,12 +157,17 @@ class CompensatorLoop:
         ]
         # Fresh on every step where any of them is due: the gcd of their cadences.
         self._diag_every = math.gcd(*carrying) if carrying else 1
-        # the estimator's inputs, all at one instant: one cycle of the slowest message behind
+        # the estimator's inputs, all at one instant: `align_delay_s` behind, or by default one
+        # cycle of the slowest message
         aligned = {q for q, _ in ALIGNED}
         cycles = [rx.cycle_s for rx in codec.rx.values() if any(f.quantity in aligned for f in rx.fields)]
-        delay = max(cycles, default=0.0)
+        slowest = max(cycles, default=0.0)
+        delay = align_delay_s if align_delay_s > 0.0 else slowest
         self._align_delay_s = delay
-        self.aligner = SampleAligner(delay, max_span_s=max(0.1, 3.0 * delay))
+        self.aligner = SampleAligner(
+            delay, max_span_s=max(0.1, 3.0 * delay), depth=SampleAligner.depth_for(delay, slowest)
+        )
+        self.state_delay = StateDelay(StateDelay.steps_for(delay, period_s))
         self.aligned = Measurement()
         self.steps = 0
         self.overruns = 0
@@ -210,6 +216,7 @@ class CompensatorLoop:
         if cmd_rx is not None and (cmd_rx.accepted, sum(cmd_rx.rejected)) != self._cmd_seen:
             self._command(cmd_rx)
         self.aligner.align(m, t_s, self.aligned)
+        self.state_delay.apply(self.aligned)
         est.step(
             self.aligned,
             self.period_s,
@@ -322,7 +329,9 @@ class CompensatorLoop:
         Ĉ and what was learned are kept."""
         self.time_jumps += 1
         self.codec.restart_inputs()
-        self.aligner = SampleAligner(self._align_delay_s, max_span_s=self.aligner.max_span_s)
+        a = self.aligner
+        self.aligner = SampleAligner(self._align_delay_s, max_span_s=a.max_span_s, depth=a.depth)
+        self.state_delay = StateDelay(self.state_delay.steps)
         self.estimator.interrupt()
 
 

@@ -69,5 +69,7 @@ def build_compensator(
         plausibility.report if plausibility is not None else None,
     )
     estimator = Estimator(config.vehicle, config.estimator, config.law_params[config.estimator.law])
-    loop = (loop_class or CompensatorLoop)(codec, estimator, config.loop.period_s, sink, plausibility)
+    loop = (loop_class or CompensatorLoop)(
+        codec, estimator, config.loop.period_s, sink, plausibility, config.loop.align_delay_s
+    )
     return Compensator(config, codec, estimator, loop)

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
+import random
 
 import pytest
 
-from firmware_py.align import ALIGNED, SampleAligner
+from firmware_py.align import ALIGNED, SampleAligner, StateDelay
 from firmware_py.measurement import SAMPLE_TIMES, Measurement
 
 
@@ -113,3 +114,96 @@ def test_loop_takes_the_delay_from_the_slowest_aligned_message(shipped_config) -
     slow.cycle_s = 0.1
     loop = type(comp.loop)(comp.codec, comp.estimator, 0.01, NullSink())
     assert loop.aligner.delay_s == pytest.approx(0.1) and loop.aligner.max_span_s >= 0.3
+
+
+def _feed(aligner: SampleAligner, times: list[float], t_end: float) -> list[tuple[float, float]]:
+    """Frames of a linear signal (its value its receive time) at `times`, the loop stepping every
+    10 ms to `t_end`: (instant, aligned value) of every step once the history is full."""
+    src, dst = Measurement(), Measurement()
+    out = []
+    i = 0
+    for k in range(1, round(t_end / 0.01) + 1):
+        t_step = 0.01 * k
+        while i < len(times) and times[i] <= t_step:
+            src.wheel_speed_fl_rad_s = src.wheel_speed_fr_rad_s = times[i]
+            src.wheel_speed_rl_rad_s = src.wheel_speed_rr_rad_s = times[i]
+            src.wheel_speed_t_s = times[i]
+            i += 1
+        aligner.align(src, t_step, dst)
+        if t_step > 0.2:
+            out.append((t_step - aligner.delay_s, dst.wheel_speed_fl_rad_s))
+    return out
+
+
+def test_a_delay_longer_than_the_gaps_reaches_back_through_a_deep_history() -> None:
+    # a road car's wheel speeds: frames 3-23 ms apart, the inputs aligned 42 ms behind the step
+    rng = random.Random(7)
+    times, t = [], 0.0
+    while t < 2.0:
+        t += rng.uniform(0.003, 0.023)
+        times.append(round(t, 6))
+    depth = SampleAligner.depth_for(0.042, 0.01)
+    assert depth >= 2 + 0.042 / 0.003
+    for instant, value in _feed(SampleAligner(0.042, max_span_s=0.126, depth=depth), times, 2.0):
+        assert value == pytest.approx(instant, abs=1e-9)  # the value at the instant itself
+    # the last two samples alone cannot reach back: the older one is held, several ms off
+    shallow = _feed(SampleAligner(0.042, max_span_s=0.126), times, 2.0)
+    assert max(value - instant for instant, value in shallow) > 0.01
+
+
+def test_the_deep_history_holds_outside_it_and_across_gaps() -> None:
+    aligner = SampleAligner(0.05, max_span_s=0.15, depth=6)
+    src, dst = Measurement(), Measurement()
+
+    def sample(value: float, t_rx: float, t_step: float) -> float:
+        src.motor_speed_rad_s = value
+        src.motor_speed_t_s = t_rx
+        aligner.align(src, t_step, dst)
+        return dst.motor_speed_rad_s
+
+    assert sample(1.0, 0.000, 0.01) == 1.0  # one sample: itself
+    assert sample(2.0, 0.010, 0.02) == 1.0  # instant before the oldest: the oldest, held
+    assert sample(3.0, 0.020, 0.065) == pytest.approx(2.5)  # instant 0.015: between the 2nd and 3rd
+    assert sample(4.0, 0.400, 0.41) == 4.0  # instant 0.36 in a 380 ms gap: the later sample...
+    assert sample(4.0, 0.400, 0.50) == 4.0  # ... and after the newest: the newest, held
+    with pytest.raises(ValueError, match="depth"):
+        SampleAligner(0.01, depth=1)
+
+
+def test_the_default_delay_keeps_the_last_two_samples() -> None:
+    assert SampleAligner.depth_for(0.01, 0.01) == 2
+    assert SampleAligner.depth_for(0.02, 0.01) > 2
+
+
+def test_state_delay_holds_the_states_back_by_whole_steps() -> None:
+    assert StateDelay.steps_for(0.01, 0.01) == 0  # the default delay: as received
+    assert StateDelay.steps_for(0.042, 0.01) == 3  # the delay less one period
+    delay = StateDelay(3)
+    m = Measurement()
+    seen = []
+    for k in range(1, 8):
+        m.gear = k
+        m.engine_clutch_state = 10 + k
+        delay.apply(m)
+        seen.append((m.gear, m.engine_clutch_state))
+    assert seen == [(0, 0), (0, 0), (0, 0), (1, 11), (2, 12), (3, 13), (4, 14)]
+    untouched = Measurement()
+    untouched.gear = 5
+    StateDelay(0).apply(untouched)
+    assert untouched.gear == 5
+
+
+def test_the_loop_takes_a_configured_alignment_delay(shipped_config) -> None:
+    import dataclasses
+
+    from firmware_py.loop import NullSink
+    from firmware_py.wiring import build_compensator
+
+    config = dataclasses.replace(
+        shipped_config, loop=dataclasses.replace(shipped_config.loop, align_delay_s=0.042)
+    )
+    loop = build_compensator(config, NullSink()).loop
+    assert loop.aligner.delay_s == pytest.approx(0.042) and loop.aligner.depth > 2
+    assert loop.state_delay.steps == 3
+    with pytest.raises(ValueError, match="align_delay_s"):
+        dataclasses.replace(shipped_config.loop, align_delay_s=0.6)

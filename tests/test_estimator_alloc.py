@@ -14,7 +14,7 @@ import tracemalloc
 import pytest
 from test_estimator_driveline import SYNTHETIC_LAW, VEHICLE, SyntheticDriveline
 
-from firmware_py.align import SampleAligner
+from firmware_py.align import SampleAligner, StateDelay
 from firmware_py.estimator import Estimator
 from firmware_py.laws import DEFAULT_LAW, PAPER_LAW
 from firmware_py.laws.params import EstimatorParams
@@ -41,9 +41,10 @@ def recorded_frames() -> list[list[object]]:
     return rows + rows[::-1]
 
 
-@pytest.mark.parametrize("law", [DEFAULT_LAW, PAPER_LAW])
+@pytest.mark.parametrize(("law", "deep"), [(DEFAULT_LAW, False), (PAPER_LAW, False), (DEFAULT_LAW, True)])
 @in_own_process
-def test_steady_state_step_does_not_allocate(law: str) -> None:
+def test_steady_state_step_does_not_allocate(law: str, deep: bool) -> None:
+    """`deep`: the road tier's alignment (a delay of 42 ms, a deep history, the states held back)."""
     gc.collect()  # before the warm-up: a collection empties the free lists the steps then refill
     est = Estimator(
         VEHICLE, EstimatorParams(law=law, min_lock_time_s=0.2), SYNTHETIC_LAW if law == DEFAULT_LAW else None
@@ -51,8 +52,13 @@ def test_steady_state_step_does_not_allocate(law: str) -> None:
     rows = recorded_frames()
     m = Measurement()
     aligned = Measurement()
-    aligner = SampleAligner(0.01)
+    if deep:
+        aligner = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01))
+        assert aligner.depth > 2
+    else:
+        aligner = SampleAligner(0.01)
     align = aligner.align
+    hold_states = StateDelay(StateDelay.steps_for(aligner.delay_s, 0.01)).apply
     age_names = tuple(name for name, _ in SAMPLE_AGES)
     age_values = tuple(age for _, age in SAMPLE_AGES)
     n_ages = len(SAMPLE_AGES)
@@ -71,6 +77,7 @@ def test_steady_state_step_does_not_allocate(law: str) -> None:
             for i in range(n_ages):  # range, not a tuple iterator: that is a container
                 setter(m, age_names[i], t - age_values[i])
             align(m, t, aligned)
+            hold_states(aligned)
             step(aligned, 0.01, True, True, True)
 
     play(0, 3 * n_rows)  # warm-up: every path taken (stretch starts, folds, holds)

@@ -45,6 +45,7 @@ from vcan_sim.scenarios import (
 )
 from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour
+from vcan_sim.timing import FIXED, TIMINGS
 
 PROG = "vcan-sim"
 #: The subcommand word of the live attacker (`vcan_sim.attack`).
@@ -139,6 +140,15 @@ def build_parser() -> argparse.ArgumentParser:
         " its phase slips against the supervisor's commands (default 0: one clock, fixed phases)",
     )
     p.add_argument(
+        "--timing",
+        choices=TIMINGS,
+        default=FIXED,
+        help="the ECUs' transmission timing: fixed (every message at its DBC cycle time, the default)"
+        " or road (each message's gaps drawn as a road car's were logged: ENG_1, ENG_2, TCU_1, MOT_1"
+        " 22-40 ms, median 33; ABS_1 3-23 ms, median 11; HCU_1 16-34 ms, median 23; docs/vcan_sim.md)."
+        " Replay a road log with the cycle times and alignment delay it needs (docs/vcan_sim.md)",
+    )
+    p.add_argument(
         "--grade-percent",
         default=None,
         metavar="G|T:G,...",
@@ -225,6 +235,7 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
         key,
         start,
         clock_skew_ppm=args.clock_skew_ppm,
+        timing=args.timing,
     )
     return scenario, bus, duration
 

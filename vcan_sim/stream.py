@@ -67,6 +67,7 @@ from vcan_sim.faults import BITS_PER_FRAME, BUS_BITRATE_BIT_S, STREAM_KINDS, Fau
 from vcan_sim.frames import FramePacker
 from vcan_sim.params import RPM_PER_RAD_S
 from vcan_sim.simulation import Simulation
+from vcan_sim.timing import FIXED, ROAD, ROAD_GAPS_S, TIMINGS, gap_sampler
 
 #: The compensator's own frames and its command frame (TQC_1/2/3, TQC_CMD): a flood never uses them.
 COMPENSATOR_IDS = (0x300, 0x301, 0x302, 0x310)
@@ -100,6 +101,9 @@ class EcuBehaviour:
             `REFERENCE_ECU` draws its skew uniformly from ±this, once (from a stream of its own,
             so the other draws stay as they were). 0 (the default): every ECU on the plant's
             clock, its phase fixed for the whole run.
+        timing: "fixed" (every message at its cycle time) or "road" (each message's gaps drawn
+            frame by frame as a road car's were logged: `vcan_sim.timing`; the first sample at
+            the ECU's phase, the draws from a stream per message).
     """
 
     seed: int = 0
@@ -113,6 +117,11 @@ class EcuBehaviour:
     noise_seed: int | None = None
     noise_per_message: bool = False
     clock_skew_ppm: float = 0.0
+    timing: str = FIXED
+
+    def __post_init__(self) -> None:
+        if self.timing not in TIMINGS:
+            raise ValueError(f"timing {self.timing!r}: choose from {', '.join(TIMINGS)}")
 
 
 #: The ECU whose clock is the plant's time: the HCU runs the supervisor that commands the torques.
@@ -133,8 +142,10 @@ class _Slot:
         "delay",
         "drop",
         "faulty",
+        "gap",
         "latency_s",
         "length",
+        "next_step",
         "packer",
         "period_steps",
         "phase_steps",
@@ -154,6 +165,9 @@ class _Slot:
         self.phase_steps = 0
         self.skew = 0.0  # the sender's clock skew (fraction, + runs slow: longer periods)
         self.sample_k = 0  # the next sample's index on the sender's clock
+        #: The road tier's draw of the gap to the next sample, plant steps (None: every cycle).
+        self.gap: Callable[[], int] | None = None
+        self.next_step = 0  # with `gap`: the plant step of the next sample
         self.latency_s = 0.0
         self.counter = -1
         self.drop: list[Fault] = []
@@ -252,6 +266,12 @@ class FrameStream:
                 self.ecu_skew[ecu] = skew
                 for slot in by_ecu[ecu]:
                     slot.skew = skew
+        if config.timing == ROAD:
+            seed = config.seed if config.timing_seed is None else config.timing_seed
+            for name, slot in self.slots.items():
+                if name not in ROAD_GAPS_S:
+                    raise ValueError(f"{name}: the road timing has no figures for this message")
+                slot.gap = gap_sampler(ROAD_GAPS_S[name], dt, _rng(seed, f"road/{name}"))
         self._jitter = timing
         self._drop_rng = _rng(config.seed, "drop")
         self._flood_rng = _rng(config.seed, "flood")
@@ -522,8 +542,9 @@ class FrameStream:
             hyper = hyper * ctrl // math.gcd(hyper, ctrl)
         for s in slots:
             s.sample_k = 0
-        skewed = any(s.skew for s in slots)
-        fixed = None if skewed else _block_schedule(slots, 0, hyper, ctrl, on_tick is not None)
+            s.next_step = s.phase_steps % s.period_steps
+        irregular = any(s.skew or s.gap is not None for s in slots)
+        fixed = None if irregular else _block_schedule(slots, 0, hyper, ctrl, on_tick is not None)
         heap = self._heap
         heappush = heapq.heappush
         rand = self._jitter.random
@@ -580,10 +601,16 @@ def _block_schedule(
     """The plant steps of `base` … `base + hyper` at which something happens, as offsets from
     `base` in order, each with the slots that sample there (and, with `ticks`, every control
     instant, with or without a sample). A slot's k-th sample is at its phase plus k cycles of its
-    own clock, rounded to a step; on an unskewed clock that is the same offsets in every block."""
+    own clock, rounded to a step; on an unskewed clock that is the same offsets in every block. A
+    slot with a `gap` draw (the road tier) samples at its `next_step`, then the gap later."""
     end = base + hyper
     events: dict[int, list[_Slot]] = {}
     for s in slots:
+        if s.gap is not None:
+            while s.next_step < end:
+                events.setdefault(s.next_step - base, []).append(s)
+                s.next_step += s.gap()
+            continue
         first = s.phase_steps % s.period_steps
         period = s.period_steps * (1.0 + s.skew)
         while True:

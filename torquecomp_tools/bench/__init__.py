@@ -35,6 +35,13 @@ def add_parser(sub: Any) -> None:
         "torquecomp_conv.toml); --config is the P2 cases'",
     )
     p.add_argument(
+        "--timing",
+        choices=("fixed", "road"),
+        default="fixed",
+        help="the ECUs' transmission timing (vcan-sim --timing): fixed (the default) or road, each "
+        "configuration then given the road tier's cycle times and alignment delay (docs/vcan_sim.md)",
+    )
+    p.add_argument(
         "--quick", action="store_true", help="paper cases and one lockup case, one seed (a smoke run)"
     )
     p.add_argument("--jobs", type=int, metavar="N", help="parallel simulations (default: one per core)")
@@ -246,6 +253,7 @@ def _accuracy(args: argparse.Namespace) -> int:
         args.validation,
         args.clock_skew_ppm,
         conventional_config=conventional,
+        timing=args.timing,
     )
 
 

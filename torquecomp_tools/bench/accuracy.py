@@ -25,6 +25,7 @@ from firmware_py.progress import Progress
 from firmware_py.topology import CONVENTIONAL, TOPOLOGIES
 from vcan_sim.cycles import CYCLE_FILES
 from vcan_sim.scenarios import LOCKUP
+from vcan_sim.timing import FIXED
 
 from .bound import TrackingBound, crb_from_information
 from .cases import Case, metrics, run_ideal, run_information, run_production, run_tracking_bound, simulate
@@ -80,10 +81,12 @@ def _cycle_cases(seed: int) -> list[Case]:
     ]
 
 
-def cases_for(quick: bool, validation: bool = False, clock_skew_ppm: float = 0.0) -> list[Case]:
+def cases_for(
+    quick: bool, validation: bool = False, clock_skew_ppm: float = 0.0, timing: str = FIXED
+) -> list[Case]:
     """The case list: the tuning set, or with `validation` the validation set; `quick` keeps one
     seed of the paper cases and one `lockup` case (for tests); the ECUs' clocks skewed by up to
-    `clock_skew_ppm`.
+    `clock_skew_ppm`, sending with `timing` (`vcan_sim.timing`: fixed, or road).
 
     Twelve tuning seeds per paper case: the production tier's spread (σ ≈ 0.007) makes the median
     of nine runs move by ±0.003 between builds whose 36-run statistics agree."""
@@ -99,7 +102,7 @@ def cases_for(quick: bool, validation: bool = False, clock_skew_ppm: float = 0.0
         cases += [Case(LOCKUP, c, c0, seed) for c, c0 in PAPER_CASES for seed in lockup_seeds]
         for seed in cycle_seeds:
             cases += _cycle_cases(seed)
-    return [dataclasses.replace(c, clock_skew_ppm=clock_skew_ppm) for c in cases]
+    return [dataclasses.replace(c, clock_skew_ppm=clock_skew_ppm, timing=timing) for c in cases]
 
 
 def configs_for(config: Config, conventional_config: Config | None = None) -> dict[str, Config]:
@@ -194,12 +197,14 @@ def run_accuracy(
     validation: bool = False,
     clock_skew_ppm: float = 0.0,
     conventional_config: Config | None = None,
+    timing: str = FIXED,
 ) -> dict[str, Any]:
     """Every case of the tuning (or validation) set, in parallel; the JSON object of the bench.
     The P2 cases run with `config`, the conventional ones with `conventional_config` (default:
-    the shipped torquecomp_conv.toml)."""
+    the shipped torquecomp_conv.toml); on the road timing tier each as `road_timing_config` makes
+    it."""
     configs = configs_for(config, conventional_config)
-    cases = cases_for(quick, validation, clock_skew_ppm)
+    cases = cases_for(quick, validation, clock_skew_ppm, timing)
     jobs = jobs or min(len(cases), os.cpu_count() or 1)
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
@@ -226,6 +231,7 @@ def run_accuracy(
         "bench": "accuracy",
         "set": "validation" if validation else "tuning",
         "clock_skew_ppm": clock_skew_ppm,
+        "timing": timing,
         "seeds": sorted({c.seed for c in cases}),
         "cases": rows,
         "targets": TARGETS,
@@ -557,6 +563,7 @@ def main(
     validation: bool = False,
     clock_skew_ppm: float = 0.0,
     conventional_config: Config | None = None,
+    timing: str = FIXED,
 ) -> int:
     try:
         configs = configs_for(config, conventional_config)
@@ -570,6 +577,7 @@ def main(
         validation=validation,
         clock_skew_ppm=clock_skew_ppm,
         conventional_config=configs[CONVENTIONAL],
+        timing=timing,
     )
     print(families_table(result) if validation else table(result))
     if validation:

@@ -25,7 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from firmware_py.config import Config
+from firmware_py.config import Config, MessageRule
 from firmware_py.estimator import Estimator
 from firmware_py.laws import DEFAULT_LAW
 from firmware_py.loop import NullSink, replay_frames
@@ -40,6 +40,7 @@ from vcan_sim.profiles import CProfile, GradeProfile
 from vcan_sim.scenarios import CONVENTIONAL_SCENARIOS, ScenarioConfig, build_simulation, default_grade
 from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
+from vcan_sim.timing import FIXED, ROAD, ROAD_GAPS_S, longest_gap_s, mean_gap_s, nominal_cycle_s
 
 from .bound import (
     ADAPTING_STATES,
@@ -114,6 +115,7 @@ class Case:
     noise_seed: int | None = None  # the sensor noise's draw, if not `seed`'s
     noise_per_message: bool = False  # a noise stream per message (EcuBehaviour)
     clock_skew_ppm: float = 0.0  # each ECU's clock skew bound (EcuBehaviour): 0, fixed phases
+    timing: str = FIXED  # the ECUs' transmission timing (EcuBehaviour, `vcan_sim.timing`)
 
     @property
     def name(self) -> str:
@@ -166,6 +168,7 @@ def simulate(case: Case, ideal: bool = True) -> SimRun:
         noise_seed=case.noise_seed,
         noise_per_message=case.noise_per_message,
         clock_skew_ppm=case.clock_skew_ppm,
+        timing=case.timing,
     )
     db = load_database(topology=case.topology)
     stream = FrameStream(sim, build_packers(db, topology=case.topology), behaviour)
@@ -225,8 +228,31 @@ def run_ideal(config: Config, run: SimRun, law: str) -> Trajectory:
     return Trajectory(t_hist, c_hist, truth, est.adapt_periods, est.adapting_steps, int(est.state))
 
 
+#: The road tier's alignment margin over its longest gap: the ECUs' latency and jitter
+#: (`vcan_sim.stream`: up to 0.5 ms + 2 × 0.3 ms) and a step's rounding, s.
+ROAD_ALIGN_MARGIN_S = 0.002
+
+
+def road_timing_config(config: Config) -> Config:
+    """`config` as an engineer writes it for a car that sends as the road tier does
+    (`vcan_sim.timing`): each played message's cycle time its median gap
+    (`[contract.messages.NAME] cycle_time_s`), so that lateness and timeouts count in its own
+    periods, and the inputs aligned behind the longest gap (`[loop] align_delay_s`)."""
+    rules = dict(config.contract.messages)
+    mapped = {ref.message for ref in config.contract.inputs.values()}
+    played = [name for name in ROAD_GAPS_S if name in mapped]
+    for name in played:
+        rules[name] = dataclasses.replace(rules.get(name, MessageRule()), cycle_time_s=nominal_cycle_s(name))
+    contract = dataclasses.replace(config.contract, messages=rules)
+    loop = dataclasses.replace(config.loop, align_delay_s=longest_gap_s(played) + ROAD_ALIGN_MARGIN_S)
+    return dataclasses.replace(config, contract=contract, loop=loop)
+
+
 def run_production(config: Config, run: SimRun, law: str) -> Trajectory:
-    """The frames through the codec and the loop, as `torquecomp replay` runs them."""
+    """The frames through the codec and the loop, as `torquecomp replay` runs them (for a road-tier
+    run with `road_timing_config`)."""
+    if run.case.timing == ROAD:
+        config = road_timing_config(config)
     cfg = with_estimator_overrides(config, law, run.case.c0)
     comp = build_compensator(cfg, NullSink(), loop_class=RecordingLoop)
     loop = comp.loop
@@ -269,11 +295,15 @@ def run_information(config: Config, run: SimRun, traj: Trajectory, locked: bool 
     all_wheels = bool(getattr(params, "use_all_wheels", False))
     topology = run.case.topology
     db = load_database(topology=topology)
+    speed_message, speed_signal = _INPUT_SPEED_SIGNAL[topology]
+    road = run.case.timing == ROAD  # the samples' mean gaps, not the contract's 10 ms
     noise = SensorNoise.quantised(
         EcuBehaviour(seed=run.case.seed).noise,  # the production tier's ECUs: the default dither
         _lsb(db, "ABS_1", "WhlSpdFL"),
-        _lsb(db, *_INPUT_SPEED_SIGNAL[topology]),
+        _lsb(db, speed_message, speed_signal),
         vehicle.wheel_radius_m,
+        wheel_period_s=mean_gap_s("ABS_1") if road else 0.01,
+        motor_period_s=mean_gap_s(speed_message) if road else 0.01,
         wheels=4 if all_wheels else len(vehicle.driven_wheels),
     )
     i_torque = _NAMES.index("engine_torque_nominal_nm")
