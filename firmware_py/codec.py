@@ -31,7 +31,6 @@ from .dbcload import load_dbc as load_dbc  # re-exported: where the codec loads 
 from .errors import ConfigError
 from .integrity import IntegrityProfile, get_profile, profile_names
 from .layout import EXTENDED_FLAG as EXTENDED_FLAG  # re-exported: the layout names the codec's users import
-from .layout import NET_TORQUE_PARTS as _NET_TORQUE_PARTS
 from .layout import REJECTION_REASONS as REJECTION_REASONS
 from .layout import BitField as BitField
 from .layout import Combination, RxField, TimeoutCheck, TxField, key_of
@@ -251,7 +250,7 @@ class FrameCodec:
                 raise ConfigError(cfg, key, repr(other), "another mapped input quantity")
             if inputs[other].times or inputs[other].plus:
                 raise ConfigError(cfg, key, f"{other}, itself combined", "a quantity read from one signal")
-            if quantity in _NET_TORQUE_PARTS or fields[quantity].quantity in INTEGER_QUANTITIES:
+            if fields[quantity].quantity in INTEGER_QUANTITIES:
                 raise ConfigError(
                     cfg, key, f"a combination for {quantity}", "a combination for a measured value"
                 )
@@ -347,7 +346,8 @@ class FrameCodec:
             key = f"contract.inputs.{quantity}"
             message = self._message(dbc, ref.message, cfg, key)
             signal = self._signal(message, ref.signal, cfg, key, multiplexed=True)
-            self._claim(sources, message, signal, quantity, cfg, key, "feeds", "one input per signal")
+            if ref.above is None:  # a threshold (`above`) may read a signal another input reads
+                self._claim(sources, message, signal, quantity, cfg, key, "feeds", "one input per signal")
             rule = contract.messages.get(message.name, MessageRule())
             if signal.name in (
                 rule.checksum_signal or contract.checksum_signal,

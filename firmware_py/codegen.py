@@ -33,8 +33,8 @@ from .layout import CONFLICT as _CONFLICT
 from .layout import COUNTER as _COUNTER
 from .layout import LENGTH as _LENGTH
 from .layout import NAN as _NAN
+from .layout import NET_TORQUE_PARTS, BitField, OutputRecord, RxField, RxMessage, TimeoutFlags, TxMessage
 from .layout import RANGE as _RANGE
-from .layout import BitField, OutputRecord, RxField, RxMessage, TimeoutFlags, TxMessage
 from .layout import Decoder as Decoder  # re-exported: the generated functions' types
 from .layout import Encoder as Encoder
 from .layout import TimeoutCheck as TimeoutCheck
@@ -87,6 +87,7 @@ def value_table(f: RxField) -> tuple[FieldValue, ...]:
         f.bias,
         f.si_min,
         f.si_max,
+        f.above,
         f.is_int,
     )
     table = _TABLES.get(key)
@@ -103,6 +104,8 @@ def value_table(f: RxField) -> tuple[FieldValue, ...]:
     if f.bias != 0.0:
         value = value + f.bias
     ok &= (value >= f.si_min) & (value <= f.si_max)
+    if f.above is not None:
+        value = (value > f.above).astype(np.int64)
     if f.is_int:
         value = value.astype(np.int64)  # int(): toward zero
     table = tuple(v if good else None for v, good in zip(value.tolist(), ok.tolist(), strict=True))
@@ -333,6 +336,8 @@ def compile_decoder(
             emit(f"    if {' or '.join(limits)}:")
             emit(f"        rejected[{_RANGE}] += 1")
             emit("        return False")
+        if f.above is not None:
+            emit(f"    {value} = 1 if {value} > {f.above!r} else 0")
 
     for i, f in enumerate(rx.fields):
         start = len(lines)
@@ -378,7 +383,11 @@ def compile_decoder(
             emit(f"        rate({code}, t_s)")
     for i, f in enumerate(rx.fields):
         # an integer quantity: `int()` unless the value is the raw integer itself
-        already_int = i in tabled or (not f.lookup and not f.is_float and f.gain == 1.0 and f.bias == 0.0)
+        already_int = (
+            i in tabled
+            or f.above is not None
+            or (not f.lookup and not f.is_float and f.gain == 1.0 and f.bias == 0.0)
+        )
         if f.own_cell is not None:
             emit(f"    cell{i}.own = own{i}")
         emit(f"    m.{f.quantity} = {f'int(v{i})' if f.is_int and not already_int else f'v{i}'}")
@@ -389,7 +398,14 @@ def compile_decoder(
             emit(f"    oc{i}_{k}.other = v{i}")
             if cell.quantity not in index:
                 emit(f"    m.{cell.quantity} = {cell.expression(f'oc{i}_{k}.own', f'v{i}')}")
-    if combine_net and rx.has_net_parts:
+    # a part of the net torque recomputed from a second operand this frame carries (the reference
+    # torque of parts sent as percentages): the net follows, though the frame carries no part
+    recomputed_part = any(
+        cell.quantity in NET_TORQUE_PARTS and cell.quantity not in index
+        for f in rx.fields
+        for cell in f.other_cells
+    )
+    if combine_net and (rx.has_net_parts or recomputed_part):
         emit(
             "    m.engine_torque_nominal_nm = m.engine_torque_indicated_nm + m.isg_torque_nm"
             " - m.engine_torque_friction_nm"

@@ -108,10 +108,18 @@ class SignalRef:
     #: (unit "%") of a reference torque (`engine_torque_reference_nm`). "": none.
     times: str = ""
     plus: str = ""
+    #: A state from a continuous signal: the quantity is 1 while the signal's SI value (after
+    #: `unit`, `scale`, `offset`) is above this, else 0; e.g. the engine running from its speed,
+    #: rad/s, for a car that sends no flag. None: the value itself.
+    above: float | None = None
 
     def __post_init__(self) -> None:
         if self.unit not in SIGNAL_UNITS:
             raise ValueError(f"unit: must be one of {', '.join(SIGNAL_UNITS)}")
+        if self.above is not None and not math.isfinite(self.above):
+            raise ValueError("above: must be finite")
+        if self.above is not None and (self.lookup or self.times or self.plus):
+            raise ValueError("above: not together with lookup, times or plus")
         if self.scale == 0.0 or not math.isfinite(self.scale):
             raise ValueError("scale: must be finite and non-zero")
         if not self.minimum < self.maximum:
@@ -345,6 +353,10 @@ def _coerce(file: str, key: str, value: object, hint: object) -> object:
             raise ConfigError(file, key, _describe(value), "a path that names a file")
         return path
     origin = typing.get_origin(hint)
+    if origin is types.UnionType and type(None) in typing.get_args(hint):
+        # an optional value: TOML has no null, so a given value is of the other type
+        (other,) = (a for a in typing.get_args(hint) if a is not type(None))
+        return _coerce(file, key, value, other)
     if origin is tuple:
         (item, _ellipsis) = typing.get_args(hint)
         if not isinstance(value, list):

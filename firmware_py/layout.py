@@ -148,6 +148,7 @@ class RxField:
     this signal is the first operand of; `other_cells`: those it is the second operand of."""
 
     __slots__ = (
+        "above",
         "bias",
         "big_endian",
         "float_struct",
@@ -202,6 +203,8 @@ class RxField:
             hi += 1e-6
         self.raw_min, self.raw_max = lo, hi
         self.si_min, self.si_max = ref.minimum, ref.maximum
+        #: A state from a continuous signal: 1 above this SI value, else 0 (None: the value).
+        self.above = ref.above
         self.is_int = quantity in INTEGER_QUANTITIES
         #: The mapping's name of the input (`quantity` is the `Measurement` attribute it is written
         #: to; they differ for a conventional powertrain's, `firmware_py.topology`).

@@ -28,6 +28,13 @@ TOPOLOGIES = (P2_HYBRID, CONVENTIONAL)
 
 #: Per topology: the inputs its mapping must supply, in the order a missing one is reported (the
 #: nominal net torque may instead come from its parts; the driven wheels are the vehicle's).
+#:
+#: A conventional car may leave out the gearbox clutch (unmapped: engaged), the lock-up state
+#: (then `lock_detection = "sync"`) and the shift flag, which its TCU often does not send (opendbc's
+#: Toyota and Hyundai/Kia powertrain DBCs document none). Without the flag (0), a gear change
+#: restarts the settling time, and the output shaft's ratio check (|ω_t/i_t - i_f ω_w| within
+#: `ratio_tolerance_rad_s`) holds adaptation while the ratio is between two gears; an automatic
+#: gearbox releases its lock-up clutch to shift, so the lock condition fails as well.
 REQUIRED_INPUTS: Mapping[str, tuple[str, ...]] = {
     P2_HYBRID: (
         "engine_speed_rad_s",
@@ -43,7 +50,6 @@ REQUIRED_INPUTS: Mapping[str, tuple[str, ...]] = {
         "engine_speed_rad_s",
         "engine_running",
         "gear",
-        "shift_in_progress",
         "turbine_speed_rad_s",
     ),
 }

@@ -39,6 +39,7 @@ def _gaps_ms(timing: str, seed: int, seconds: float = 20.0) -> dict[str, list[fl
 
 def test_every_message_is_sent_with_its_road_figures() -> None:
     gaps = _gaps_ms("road", seed=11)
+    assert statistics.median(gaps["MOT_1"]) == pytest.approx(10.0, abs=0.1)  # no figures: its cycle
     for name, (low, median, high) in ROAD_GAPS_S.items():
         g = gaps[name]
         n = len(g)

@@ -144,9 +144,10 @@ def build_parser() -> argparse.ArgumentParser:
         choices=TIMINGS,
         default=FIXED,
         help="the ECUs' transmission timing: fixed (every message at its DBC cycle time, the default)"
-        " or road (each message's gaps drawn as a road car's were logged: ENG_1, ENG_2, TCU_1, MOT_1"
-        " 22-40 ms, median 33; ABS_1 3-23 ms, median 11; HCU_1 16-34 ms, median 23; docs/vcan_sim.md)."
-        " Replay a road log with the cycle times and alignment delay it needs (docs/vcan_sim.md)",
+        " or road (the gaps a conventional car's were logged with, drawn frame by frame: ENG_1, ENG_2,"
+        " TCU_1 22-40 ms, median 33; ABS_1 3-23 ms, median 11; the P2 car's MOT_1 and HCU_1 at their"
+        " cycle time). Replay a road log with the cycle times and alignment delay it needs"
+        " (docs/vcan_sim.md)",
     )
     p.add_argument(
         "--grade-percent",

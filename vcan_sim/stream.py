@@ -101,9 +101,10 @@ class EcuBehaviour:
             `REFERENCE_ECU` draws its skew uniformly from ±this, once (from a stream of its own,
             so the other draws stay as they were). 0 (the default): every ECU on the plant's
             clock, its phase fixed for the whole run.
-        timing: "fixed" (every message at its cycle time) or "road" (each message's gaps drawn
-            frame by frame as a road car's were logged: `vcan_sim.timing`; the first sample at
-            the ECU's phase, the draws from a stream per message).
+        timing: "fixed" (every message at its cycle time) or "road" (the messages a road car's
+            figures cover sent at gaps drawn frame by frame as that car's were logged, the others
+            at their cycle time: `vcan_sim.timing`; the first sample at the ECU's phase, the draws
+            from a stream per message).
     """
 
     seed: int = 0
@@ -269,9 +270,8 @@ class FrameStream:
         if config.timing == ROAD:
             seed = config.seed if config.timing_seed is None else config.timing_seed
             for name, slot in self.slots.items():
-                if name not in ROAD_GAPS_S:
-                    raise ValueError(f"{name}: the road timing has no figures for this message")
-                slot.gap = gap_sampler(ROAD_GAPS_S[name], dt, _rng(seed, f"road/{name}"))
+                if name in ROAD_GAPS_S:  # the others keep their cycle time (`vcan_sim.timing`)
+                    slot.gap = gap_sampler(ROAD_GAPS_S[name], dt, _rng(seed, f"road/{name}"))
         self._jitter = timing
         self._drop_rng = _rng(config.seed, "drop")
         self._flood_rng = _rng(config.seed, "flood")

@@ -14,9 +14,10 @@ the same slopes to the 0th and 100th percentiles; a gap is at least one plant st
 
 The shipped contracts carry the engine speed and its torque in one message (ENG_1), where the
 logged car sent them apart (speed every 23 ms, torque every 33 ms): ENG_1 takes the torque's
-slower figures, which the estimator depends on. The P2 hybrid's motor speed (MOT_1) is the
-gearbox input speed, the turbine speed's place in a conventional car, and takes its figures; its
-HCU_1 (clutch state, mode) the engine speed's.
+slower figures, which the estimator depends on; ENG_2 (the torque's parts) and the conventional
+car's TCU_1 (turbine speed, gear, lock-up state) the same. The figures come from a conventional
+car: the P2 hybrid's own messages (MOT_1, the motor controller's speed and torque; HCU_1) have
+none, and keep the fixed tier's timing.
 """
 
 from __future__ import annotations
@@ -35,14 +36,13 @@ ENGINE_SPEED_GAPS_S = (0.016, 0.023, 0.034)
 TORQUE_GAPS_S = (0.022, 0.033, 0.040)
 WHEEL_SPEED_GAPS_S = (0.003, 0.011, 0.023)
 
-#: The road tier's gaps per message of the shipped contracts (module docstring).
+#: The road tier's gaps per message of the shipped contracts (module docstring); the others keep
+#: their cycle time.
 ROAD_GAPS_S: Mapping[str, tuple[float, float, float]] = {
     "ENG_1": TORQUE_GAPS_S,
     "ENG_2": TORQUE_GAPS_S,
     "TCU_1": TORQUE_GAPS_S,
-    "MOT_1": TORQUE_GAPS_S,
     "ABS_1": WHEEL_SPEED_GAPS_S,
-    "HCU_1": ENGINE_SPEED_GAPS_S,
 }
 
 _P_LOW = 0.01

@@ -296,14 +296,18 @@ def run_information(config: Config, run: SimRun, traj: Trajectory, locked: bool 
     topology = run.case.topology
     db = load_database(topology=topology)
     speed_message, speed_signal = _INPUT_SPEED_SIGNAL[topology]
-    road = run.case.timing == ROAD  # the samples' mean gaps, not the contract's 10 ms
+    road = run.case.timing == ROAD  # the samples' mean gaps where the road tier has figures
+
+    def period_s(message: str) -> float:
+        return mean_gap_s(message) if road and message in ROAD_GAPS_S else 0.01
+
     noise = SensorNoise.quantised(
         EcuBehaviour(seed=run.case.seed).noise,  # the production tier's ECUs: the default dither
         _lsb(db, "ABS_1", "WhlSpdFL"),
         _lsb(db, speed_message, speed_signal),
         vehicle.wheel_radius_m,
-        wheel_period_s=mean_gap_s("ABS_1") if road else 0.01,
-        motor_period_s=mean_gap_s(speed_message) if road else 0.01,
+        wheel_period_s=period_s("ABS_1"),
+        motor_period_s=period_s(speed_message),
         wheels=4 if all_wheels else len(vehicle.driven_wheels),
     )
     i_torque = _NAMES.index("engine_torque_nominal_nm")
