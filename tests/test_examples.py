@@ -152,3 +152,50 @@ def test_a_threshold_decodes_alike_through_value_tables_and_arithmetic(
             assert m.engine_running == (1 if m.engine_speed_rad_s > 41.9 else 0), rpm
             assert isinstance(m.engine_running, int)
         assert tabled.measurement.engine_speed_rad_s == arithmetic.measurement.engine_speed_rad_s
+
+
+@pytest.mark.parametrize("name", ["toyota_2017_ref_pt", "hyundai_kia_generic"])
+def test_a_simulated_drive_written_in_the_example_contract_is_estimated_through_it(
+    name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """vcan-sim writes the conventional car's frames in the car's own contract (--contract-config,
+    at the road tier's timing), and `torquecomp replay` with the example mapping learns C from
+    them as from the simulator's own contract: every frame accepted, the three locked periods
+    adapted on, Ĉ near the true C."""
+    import json
+
+    from firmware_py.cli import main as torquecomp
+    from vcan_sim.cli import main as vcan_sim
+
+    config, dbc, log = EXAMPLES / f"{name}.toml", FILES / f"{name}_subset.dbc", tmp_path / "drive.log"
+    argv = ["--scenario", "lockup", "--c-true", "1.1", "--seed", "3", "--timing", "road", "--log", str(log)]
+    assert vcan_sim([*argv, "--contract-config", str(config), "--contract-dbc", str(dbc)]) == 0
+    ids = {line.split()[2].split("#")[0] for line in log.read_text().splitlines()}
+    db = cantools.database.load_file(str(dbc), strict=True)
+    assert ids == {f"{m.frame_id:03X}" for m in db.messages}  # the car's IDs, none of ours
+    capsys.readouterr()
+    assert torquecomp(["replay", str(log), "--config", str(config), "--dbc", str(dbc), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert sum(result["rejected"].values()) == 0 and result["inputs_never_seen"] == {}
+    assert result["adapt_periods"] == 3
+    assert abs(result["c_hat_final"] - 1.1) < 0.02
+
+
+def test_the_simulator_refuses_a_mapping_it_cannot_fill(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from vcan_sim.cli import main as vcan_sim
+
+    log = tmp_path / "drive.log"
+    with pytest.raises(SystemExit) as info:  # a conventional car's mapping for the P2 car
+        vcan_sim(
+            [
+                "--scenario",
+                "paper",
+                "--log",
+                str(log),
+                "--contract-config",
+                str(EXAMPLES / "toyota_2017_ref_pt.toml"),
+            ]
+        )
+    assert info.value.code == 2 and "a conventional car's mapping" in capsys.readouterr().err

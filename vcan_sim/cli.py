@@ -36,6 +36,7 @@ from vcan_sim.frames import (
 )
 from vcan_sim.offline import run_offline
 from vcan_sim.profiles import parse_c_true, parse_grade
+from vcan_sim.recode import RecodeError, Recoder
 from vcan_sim.scenarios import (
     CONVENTIONAL_SCENARIOS,
     SCENARIOS,
@@ -167,6 +168,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--dbc", default=None, metavar="FILE", help="bus contract to play (default: the installed one)"
     )
     p.add_argument(
+        "--contract-config",
+        default=None,
+        metavar="FILE",
+        help="write the log in the contract this torquecomp configuration maps (a car's own DBC: "
+        "examples/*.toml), each frame re-encoded from the simulator's (vcan_sim/recode.py); offline only",
+    )
+    p.add_argument(
+        "--contract-dbc",
+        default=None,
+        metavar="FILE",
+        help="the DBC of --contract-config, in place of its contract.dbc (as torquecomp's --dbc)",
+    )
+    p.add_argument(
         "--key", default=None, metavar="FILE", help="SecOC key file: sign the authenticated messages"
     )
     p.add_argument(
@@ -213,6 +227,10 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
         _fail(str(exc))
     if args.interface is None and args.log is None and args.truth is None:
         _fail("nothing to do: give --log and/or --truth (offline) or --interface (live)")
+    if args.contract_dbc is not None and args.contract_config is None:
+        _fail("--contract-dbc: give it with --contract-config")
+    if args.contract_config is not None and args.interface is not None:
+        _fail("--contract-config: offline only (--log), not on a live bus")
     if args.freshness_start is not None:
         if args.key is None:
             _fail("--freshness-start needs --key")
@@ -276,6 +294,24 @@ def _packers(
     return packers, contract
 
 
+def _recoder(args: argparse.Namespace, sim: Simulation) -> Recoder | None:
+    """The re-encoder into --contract-config's contract (None without it); errors are one line."""
+    if args.contract_config is None:
+        return None
+    from firmware_py.config import default_config_path, load_config, replace_dbc
+    from firmware_py.errors import TorquecompError
+
+    try:
+        source = replace_dbc(
+            load_config(default_config_path(sim.topology)), Path(args.dbc) if args.dbc else None
+        )
+        target = load_config(args.contract_config)
+        target = replace_dbc(target, Path(args.contract_dbc) if args.contract_dbc else None)
+        return Recoder(source, target)
+    except (TorquecompError, RecodeError, OSError) as exc:
+        _fail(f"--contract-config {args.contract_config}: {exc}")
+
+
 def _open(stack: ExitStack, path: str | None) -> TextIO | None:
     if path is None:
         return None
@@ -317,7 +353,10 @@ def _offline(
     log: TextIO | None,
     truth: TextIO | None,
 ) -> int:
-    stats = run_offline(sim, packers, bus_config, duration, log, truth, args.channel, args.epoch, contract)
+    recoder = _recoder(args, sim)
+    stats = run_offline(
+        sim, packers, bus_config, duration, log, truth, args.channel, args.epoch, contract, recoder
+    )
     sys.stderr.write(
         f"{PROG}: {args.scenario}: {stats.simulated_s:.1f} s simulated in {stats.wall_s:.3f} s wall "
         f"({stats.speed_factor:.0f}x real time), {stats.frames} frames\n"

@@ -17,6 +17,7 @@ from vcan_sim.candump import DEFAULT_EPOCH_S, log_formatter
 from vcan_sim.candump import format_fd_line as format_fd_line
 from vcan_sim.frames import FD_FLAGS, FramePacker
 from vcan_sim.ideal import TRUTH_COLUMNS, truth_row
+from vcan_sim.recode import Recoder
 from vcan_sim.simulation import Simulation
 from vcan_sim.stream import EcuBehaviour, FrameStream
 
@@ -45,11 +46,13 @@ def run_offline(
     channel: str = "vcan0",
     epoch_s: int = DEFAULT_EPOCH_S,
     contract: Contract | None = None,
+    recoder: Recoder | None = None,
 ) -> RunStats:
     """Simulate `duration_s` (s), writing log lines to `log` and truth rows to `truth` (each optional).
 
     `contract`: the coders of the DBC the packers were built from, for the campaign's faults
-    (`FrameStream`; default the installed contract).
+    (`FrameStream`; default the installed contract). `recoder`: the frames written in another
+    contract (`vcan_sim.recode`); the count is of the frames written.
     """
     t0 = time.perf_counter()
     stream = FrameStream(sim, packers, bus, contract)
@@ -67,9 +70,13 @@ def run_offline(
 
     lines: list[str] = []
     append = lines.append
-    fmt = log_formatter(epoch_us, channel, [p.frame_id for p in packers.values() if p.is_fd], FD_FLAGS)
+    fd_ids = [] if recoder is not None else [p.frame_id for p in packers.values() if p.is_fd]
+    fmt = log_formatter(epoch_us, channel, fd_ids, FD_FLAGS)
     count = 0
-    for t_us, can_id, data in stream.frames(duration_s, on_tick):
+    frames = stream.frames(duration_s, on_tick)
+    if recoder is not None:
+        frames = recoder.recode(frames)
+    for t_us, can_id, data in frames:
         count += 1
         if log is not None:
             append(fmt(t_us, can_id, data))
