@@ -117,11 +117,18 @@ def _source() -> str:
     return "\n".join(lines) + "\n"
 
 
-def _deep_source(depth: int) -> str:
+def _deep_source(depth: int, cubic: bool = False) -> str:
     """The generated `make()` of an aligner that keeps each group's last `depth` samples (a ring
     of preallocated lists) and interpolates between the two around the instant, wherever in the
     history they are: for a delay longer than a message's gaps. The oldest kept sample is held
-    for an instant before it; a bracket wider than `max_span` gives its later sample."""
+    for an instant before it; a bracket wider than `max_span` gives its later sample.
+
+    With `cubic`, the interpolating polynomial of the four samples around the instant (two on
+    either side), or of three (two before, one after) when the instant is in the newest gap:
+    exact for a signal that is a cubic (a quadratic) over them. Linear interpolation between two
+    samples h apart attenuates a signal by about 1 - (ωh)²/12 (it is off by half the product of
+    the distances to the two samples times the curvature), which for 33 ms frames and an engine
+    torque varied at 1-3 Hz is a bias of Ĉ of +0.5 %; the polynomials leave (ωh)⁴ terms."""
     lines = ["def make():"]
     emit = lines.append
     cells = []
@@ -141,34 +148,68 @@ def _deep_source(depth: int) -> str:
     for g, (attribute, quantities) in enumerate(GROUPS):
         pairs = list(zip(quantities, range(i, i + len(quantities)), strict=True))
         i += len(quantities)
+        tr = f"tr{g}"
         emit(f"        tg = src.{attribute}")
         emit("        if tg != tg:  # no receive time: as received")
         lines.extend(f"            dst.{q} = src.{q}" for q, _ in pairs)
         emit(f"            dst.{attribute} = nan")
         emit("        else:")
-        emit(f"            if tg != tr{g}[h{g}]:  # a new sample")
+        emit(f"            if tg != {tr}[h{g}]:  # a new sample")
         emit(f"                h{g} = (h{g} + 1) % {depth}")
-        emit(f"                tr{g}[h{g}] = tg")
+        emit(f"                {tr}[h{g}] = tg")
         for q, j in pairs:
             emit(f"                vr{j}[h{g}] = src.{q}")
         emit(f"                if n{g} < {depth}:")
         emit(f"                    n{g} += 1")
         emit(f"            a = h{g}  # the sample at or after the instant (the newest, to begin with)")
         emit("            b = -1  # the one before it, once found")
+        emit("            kb = 0  # how far back b is")
         emit("            if t < tg:")
         emit(f"                for back in range(1, n{g}):")
         emit(f"                    p = (h{g} - back) % {depth}")
-        emit(f"                    if tr{g}[p] <= t:")
+        emit(f"                    if {tr}[p] <= t:")
         emit("                        b = p")
+        emit("                        kb = back")
         emit("                        break")
         emit("                    a = p")
         emit("            if b < 0:  # the instant after the newest, or before the oldest: held")
         lines.extend(f"                dst.{q} = vr{j}[a]" for q, j in pairs)
         emit("            else:")
-        emit(f"                span = tr{g}[a] - tr{g}[b]")
+        emit(f"                span = {tr}[a] - {tr}[b]")
         emit("                if 0.0 < span <= max_span:")
-        emit(f"                    w = (t - tr{g}[b]) / span")
-        lines.extend(f"                    dst.{q} = vr{j}[b] + w * (vr{j}[a] - vr{j}[b])" for q, j in pairs)
+        body = "                    "
+        if cubic:
+            emit(f"{body}c = (h{g} - kb - 1) % {depth}  # the sample before b")
+            emit(f"{body}x0 = {tr}[c]")
+            emit(f"{body}x1 = {tr}[b]")
+            emit(f"{body}x2 = {tr}[a]")
+            emit(f"{body}if kb + 1 < n{g} and 0.0 < x1 - x0 <= max_span:")
+            emit(f"{body}    e = (h{g} - kb + 2) % {depth}  # the sample after a")
+            emit(f"{body}    x3 = {tr}[e]")
+            emit(f"{body}    d0 = t - x0")
+            emit(f"{body}    d1 = t - x1")
+            emit(f"{body}    d2 = t - x2")
+            emit(f"{body}    if kb >= 2 and 0.0 < x3 - x2 <= max_span:")
+            emit(f"{body}        d3 = t - x3")
+            emit(f"{body}        w0 = d1 * d2 * d3 / ((x0 - x1) * (x0 - x2) * (x0 - x3))")
+            emit(f"{body}        w1 = d0 * d2 * d3 / ((x1 - x0) * (x1 - x2) * (x1 - x3))")
+            emit(f"{body}        w2 = d0 * d1 * d3 / ((x2 - x0) * (x2 - x1) * (x2 - x3))")
+            emit(f"{body}        w3 = d0 * d1 * d2 / ((x3 - x0) * (x3 - x1) * (x3 - x2))")
+            lines.extend(
+                f"{body}        dst.{q} = w0 * vr{j}[c] + w1 * vr{j}[b] + w2 * vr{j}[a] + w3 * vr{j}[e]"
+                for q, j in pairs
+            )
+            emit(f"{body}    else:  # the newest gap: the quadratic through c, b, a")
+            emit(f"{body}        w0 = d1 * d2 / ((x0 - x1) * (x0 - x2))")
+            emit(f"{body}        w1 = d0 * d2 / ((x1 - x0) * (x1 - x2))")
+            emit(f"{body}        w2 = d0 * d1 / ((x2 - x0) * (x2 - x1))")
+            lines.extend(
+                f"{body}        dst.{q} = w0 * vr{j}[c] + w1 * vr{j}[b] + w2 * vr{j}[a]" for q, j in pairs
+            )
+            emit(f"{body}else:  # no sample before b within the span: linear")
+            body += "    "
+        emit(f"{body}w = (t - {tr}[b]) / span")
+        lines.extend(f"{body}dst.{q} = vr{j}[b] + w * (vr{j}[a] - vr{j}[b])" for q, j in pairs)
         emit("                else:  # a gap: the later sample")
         lines.extend(f"                    dst.{q} = vr{j}[a]" for q, j in pairs)
         emit(f"            dst.{attribute} = t")
@@ -185,22 +226,28 @@ class SampleAligner:
         max_span_s: two samples further apart than this are not interpolated between, s.
         depth: the samples kept per message group: 2 (the last two), or more for a delay longer
             than a message's gaps (`depth_for`), the instant then found in that history.
+        cubic: interpolate with the polynomial through four (three) samples around the instant
+            instead of linearly between two (`_deep_source`; it keeps a deep history).
         align: `align(src, t_s, dst)` fills `dst` from `src` for the step at `t_s` (s, the
             loop's clock); generated straight-line code.
     """
 
-    __slots__ = ("align", "delay_s", "depth", "max_span_s")
+    __slots__ = ("align", "cubic", "delay_s", "depth", "max_span_s")
 
-    def __init__(self, delay_s: float, max_span_s: float = 0.1, depth: int = 2) -> None:
+    def __init__(self, delay_s: float, max_span_s: float = 0.1, depth: int = 2, cubic: bool = False) -> None:
         if not 0.0 <= delay_s < max_span_s:
             raise ValueError("delay_s: must lie in [0, max_span_s)")
         if depth < 2:
             raise ValueError("depth: must be at least 2 (samples)")
         self.delay_s = delay_s
         self.max_span_s = max_span_s
+        if cubic and depth < 4:
+            raise ValueError("depth: at least 4 (samples) for cubic interpolation")
         self.depth = depth
+        self.cubic = cubic
         namespace: dict[str, object] = {"delay": delay_s, "max_span": max_span_s, "nan": _NAN}
-        compile_source(_source() if depth == 2 else _deep_source(depth), "align", "", namespace)
+        source = _source() if depth == 2 and not cubic else _deep_source(depth, cubic)
+        compile_source(source, "align", "", namespace)
         make: Callable[[], AlignFunction] = namespace["make"]  # type: ignore[assignment]
         self.align: AlignFunction = make()
 

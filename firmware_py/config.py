@@ -255,6 +255,10 @@ class ContractConfig:
                 raise ValueError(f"{name}: must lie in (0, 3600] s")
 
 
+#: `LoopConfig.align_interpolation`'s choices.
+ALIGN_INTERPOLATIONS = ("linear", "cubic")
+
+
 @dataclass(frozen=True, slots=True)
 class LoopConfig:
     """The fixed-step loop."""
@@ -269,8 +273,14 @@ class LoopConfig:
     #: irregular gaps needs the longest gap (the instant must lie between a quantity's last two
     #: samples).
     align_delay_s: float = 0.0
+    #: How the inputs are evaluated between their samples: "linear" (between the two around the
+    #: instant) or "cubic" (the polynomial through the four around it, three in the newest gap:
+    #: frames 20-40 ms apart, where linear interpolation attenuates a 2 Hz torque by 0.5 %).
+    align_interpolation: str = "linear"
 
     def __post_init__(self) -> None:
+        if self.align_interpolation not in ALIGN_INTERPOLATIONS:
+            raise ValueError(f"align_interpolation: must be one of {', '.join(ALIGN_INTERPOLATIONS)}")
         if not 0.0005 <= self.period_s <= 1.0:
             raise ValueError("period_s: must be between 0.0005 and 1 s")
         if not 0.0 <= self.align_delay_s <= 0.5:

@@ -126,6 +126,7 @@ class CompensatorLoop:
         sink: FrameSink,
         plausibility: PlausibilityCheck | None = None,
         align_delay_s: float = 0.0,
+        align_cubic: bool = False,
     ) -> None:
         self.codec = codec
         self.plausibility = plausibility
@@ -164,8 +165,12 @@ class CompensatorLoop:
         slowest = max(cycles, default=0.0)
         delay = align_delay_s if align_delay_s > 0.0 else slowest
         self._align_delay_s = delay
+        depth = SampleAligner.depth_for(delay, slowest)
         self.aligner = SampleAligner(
-            delay, max_span_s=max(0.1, 3.0 * delay), depth=SampleAligner.depth_for(delay, slowest)
+            delay,
+            max_span_s=max(0.1, 3.0 * delay),
+            depth=max(depth, 4) if align_cubic else depth,
+            cubic=align_cubic,
         )
         self.state_delay = StateDelay(StateDelay.steps_for(delay, period_s))
         self.aligned = Measurement()
@@ -330,7 +335,9 @@ class CompensatorLoop:
         self.time_jumps += 1
         self.codec.restart_inputs()
         a = self.aligner
-        self.aligner = SampleAligner(self._align_delay_s, max_span_s=a.max_span_s, depth=a.depth)
+        self.aligner = SampleAligner(
+            self._align_delay_s, max_span_s=a.max_span_s, depth=a.depth, cubic=a.cubic
+        )
         self.state_delay = StateDelay(self.state_delay.steps)
         self.estimator.interrupt()
 

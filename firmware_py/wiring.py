@@ -70,6 +70,12 @@ def build_compensator(
     )
     estimator = Estimator(config.vehicle, config.estimator, config.law_params[config.estimator.law])
     loop = (loop_class or CompensatorLoop)(
-        codec, estimator, config.loop.period_s, sink, plausibility, config.loop.align_delay_s
+        codec,
+        estimator,
+        config.loop.period_s,
+        sink,
+        plausibility,
+        config.loop.align_delay_s,
+        config.loop.align_interpolation == "cubic",
     )
     return Compensator(config, codec, estimator, loop)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 
 import pytest
 
@@ -207,3 +208,54 @@ def test_the_loop_takes_a_configured_alignment_delay(shipped_config) -> None:
     assert loop.state_delay.steps == 3
     with pytest.raises(ValueError, match="align_delay_s"):
         dataclasses.replace(shipped_config.loop, align_delay_s=0.6)
+    with pytest.raises(ValueError, match="align_interpolation"):
+        dataclasses.replace(shipped_config.loop, align_interpolation="spline")
+
+
+def _polynomial_feed(
+    aligner: SampleAligner, times: list[float], f: Callable[[float], float]
+) -> list[tuple[float, float]]:
+    """Frames of `f` at `times`, the loop stepping every 10 ms: (instant, aligned value) once the
+    history reaches back past the instant."""
+    src, dst = Measurement(), Measurement()
+    out, i = [], 0
+    for k in range(1, round(times[-1] / 0.01)):
+        t_step = 0.01 * k
+        while i < len(times) and times[i] <= t_step:
+            src.engine_torque_nominal_nm = f(times[i])
+            src.engine_torque_t_s = times[i]
+            i += 1
+        aligner.align(src, t_step, dst)
+        if t_step > 0.3:
+            out.append((t_step - aligner.delay_s, dst.engine_torque_nominal_nm))
+    return out
+
+
+def test_cubic_interpolation_is_exact_for_a_cubic_between_irregular_samples() -> None:
+    rng = random.Random(5)
+    times, t = [], 0.0
+    while t < 2.0:
+        t += rng.uniform(0.022, 0.040)  # a road car's torque frames
+        times.append(round(t, 6))
+
+    def cubic(x: float) -> float:
+        return 3.0 - 40.0 * x + 25.0 * x * x - 9.0 * x**3
+
+    # behind two gaps: four samples around every instant, the cubic itself
+    deep = SampleAligner(0.085, max_span_s=0.3, depth=SampleAligner.depth_for(0.085, 0.01), cubic=True)
+    for instant, value in _polynomial_feed(deep, times, cubic):
+        assert value == pytest.approx(cubic(instant), abs=1e-9)
+
+    # behind one gap the instant is often in the newest: the quadratic through three, exact for a
+    # quadratic; linear interpolation is off by the curvature term
+    def quadratic(x: float) -> float:
+        return 1.0 + 2.0 * x - 30.0 * x * x
+
+    near = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01), cubic=True)
+    for instant, value in _polynomial_feed(near, times, quadratic):
+        assert value == pytest.approx(quadratic(instant), abs=1e-9)
+    linear = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01))
+    off = [value - quadratic(instant) for instant, value in _polynomial_feed(linear, times, quadratic)]
+    assert max(off) < 0.0 and min(off) < -1e-3  # the chord of a concave signal lies below it
+    with pytest.raises(ValueError, match="at least 4"):
+        SampleAligner(0.042, max_span_s=0.126, depth=2, cubic=True)

@@ -44,7 +44,8 @@ def recorded_frames() -> list[list[object]]:
 @pytest.mark.parametrize(("law", "deep"), [(DEFAULT_LAW, False), (PAPER_LAW, False), (DEFAULT_LAW, True)])
 @in_own_process
 def test_steady_state_step_does_not_allocate(law: str, deep: bool) -> None:
-    """`deep`: the road tier's alignment (a delay of 42 ms, a deep history, the states held back)."""
+    """`deep`: the road tier's alignment (a delay of 42 ms, a deep history, cubic interpolation,
+    the states held back)."""
     gc.collect()  # before the warm-up: a collection empties the free lists the steps then refill
     est = Estimator(
         VEHICLE, EstimatorParams(law=law, min_lock_time_s=0.2), SYNTHETIC_LAW if law == DEFAULT_LAW else None
@@ -53,7 +54,8 @@ def test_steady_state_step_does_not_allocate(law: str, deep: bool) -> None:
     m = Measurement()
     aligned = Measurement()
     if deep:
-        aligner = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01))
+        depth = SampleAligner.depth_for(0.042, 0.01)
+        aligner = SampleAligner(0.042, max_span_s=0.126, depth=depth, cubic=True)
         assert aligner.depth > 2
     else:
         aligner = SampleAligner(0.01)

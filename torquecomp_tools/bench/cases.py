@@ -237,14 +237,18 @@ def road_timing_config(config: Config) -> Config:
     """`config` as an engineer writes it for a car that sends as the road tier does
     (`vcan_sim.timing`): each played message's cycle time its median gap
     (`[contract.messages.NAME] cycle_time_s`), so that lateness and timeouts count in its own
-    periods, and the inputs aligned behind the longest gap (`[loop] align_delay_s`)."""
+    periods, and the inputs aligned behind the longest gap (`[loop] align_delay_s`) by cubic
+    interpolation (`[loop] align_interpolation`), which linear interpolation's attenuation of
+    the 33 ms torque samples would bias by about +0.005 (docs/laws.md)."""
     rules = dict(config.contract.messages)
     mapped = {ref.message for ref in config.contract.inputs.values()}
     played = [name for name in ROAD_GAPS_S if name in mapped]
     for name in played:
         rules[name] = dataclasses.replace(rules.get(name, MessageRule()), cycle_time_s=nominal_cycle_s(name))
     contract = dataclasses.replace(config.contract, messages=rules)
-    loop = dataclasses.replace(config.loop, align_delay_s=longest_gap_s(played) + ROAD_ALIGN_MARGIN_S)
+    loop = dataclasses.replace(
+        config.loop, align_delay_s=longest_gap_s(played) + ROAD_ALIGN_MARGIN_S, align_interpolation="cubic"
+    )
     return dataclasses.replace(config, contract=contract, loop=loop)
 
 
