@@ -200,11 +200,10 @@ def test_the_loop_takes_a_configured_alignment_delay(shipped_config) -> None:
     from firmware_py.loop import NullSink
     from firmware_py.wiring import build_compensator
 
-    config = dataclasses.replace(
-        shipped_config, loop=dataclasses.replace(shipped_config.loop, align_delay_s=0.042)
-    )
-    loop = build_compensator(config, NullSink()).loop
-    assert loop.aligner.delay_s == pytest.approx(0.042) and loop.aligner.depth > 2
+    loop_config = dataclasses.replace(shipped_config.loop, align_delay_s=0.042, align_interpolation="cubic")
+    loop = build_compensator(dataclasses.replace(shipped_config, loop=loop_config), NullSink()).loop
+    assert loop.aligner.delay_s == pytest.approx(0.042) and loop.aligner.depth > 2 and loop.aligner.cubic
+    assert not build_compensator(shipped_config, NullSink()).loop.aligner.cubic  # linear unless asked
     assert loop.state_delay.steps == 3
     with pytest.raises(ValueError, match="align_delay_s"):
         dataclasses.replace(shipped_config.loop, align_delay_s=0.6)
