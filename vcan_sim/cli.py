@@ -21,7 +21,7 @@ from types import FrameType
 from typing import Any, NoReturn, TextIO
 
 from firmware_py.secoc import FRESHNESS_MAX, KeyFileError, load_key
-from firmware_py.topology import CONVENTIONAL, P2_HYBRID
+from firmware_py.topology import CONVENTIONAL, P2_HYBRID, TOPOLOGIES
 from vcan_sim.attacks import VALUE_KINDS, Contract
 from vcan_sim.candump import DEFAULT_EPOCH_S
 from vcan_sim.cliutil import add_bus_options, fail
@@ -115,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", default="paper", metavar="NAME", help=f"one of: {', '.join(SCENARIOS)}")
+    p.add_argument(
+        "--powertrain",
+        choices=TOPOLOGIES,
+        default=None,
+        help="the car that drives the scenario: p2_hybrid or conventional (default: the scenario's own, "
+        "the conventional car for lockup; a drive cycle takes either)",
+    )
     p.add_argument("--c-true", default="1.0", metavar="X[:Y]", help="true torque constant C, or a drift X:Y")
     p.add_argument("--seed", type=int, default=0, help="seed of phases, jitter, noise, drops (default 0)")
     p.add_argument(
@@ -221,7 +228,7 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
     try:
         c_profile = parse_c_true(args.c_true, duration)
         grade = parse_grade(args.grade_percent) if args.grade_percent is not None else None
-        topology = CONVENTIONAL if args.scenario in CONVENTIONAL_SCENARIOS else P2_HYBRID
+        topology = _topology(args)
         faults = parse_faults(args.fault, tuple(ecu_signals(topology)))
     except (ValueError, FaultSpecError) as exc:
         _fail(str(exc))
@@ -242,7 +249,9 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
             key = load_key(args.key)
         except KeyFileError as exc:
             _fail(str(exc))
-    scenario = ScenarioConfig(args.scenario, duration, c_profile, grade, args.payload_kg, eta)
+    scenario = ScenarioConfig(
+        args.scenario, duration, c_profile, grade, args.payload_kg, eta, args.powertrain
+    )
     burst = None if args.burst_ms is None else args.burst_ms / 1000.0
     start = 1 if args.freshness_start is None else args.freshness_start
     bus = EcuBehaviour(
@@ -259,13 +268,20 @@ def _config(args: argparse.Namespace) -> tuple[ScenarioConfig, EcuBehaviour, flo
     return scenario, bus, duration
 
 
+def _topology(args: argparse.Namespace) -> str:
+    """The powertrain of the run (--powertrain, or the scenario's own)."""
+    if args.powertrain is not None:
+        return str(args.powertrain)
+    return CONVENTIONAL if args.scenario in CONVENTIONAL_SCENARIOS else P2_HYBRID
+
+
 def _packers(
     args: argparse.Namespace, faults: tuple[Fault, ...]
 ) -> tuple[dict[str, FramePacker], Contract | None]:
     """The packers of --dbc (default: the installed contract) and, when a fault of the campaign
     needs them, its coders; a bad DBC is a one-line error."""
     db: Any = None
-    topology = CONVENTIONAL if args.scenario in CONVENTIONAL_SCENARIOS else P2_HYBRID
+    topology = _topology(args)
     if args.dbc is None:
         db = load_database(topology=topology)
     else:
@@ -331,7 +347,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     scenario, bus_config, duration = _config(args)
     packers, contract = _packers(args, bus_config.faults)
-    sim = build_simulation(scenario)
+    try:
+        sim = build_simulation(scenario)
+    except ValueError as exc:  # a scenario the powertrain does not drive
+        _fail(str(exc))
     with ExitStack() as stack:
         log = _open(stack, args.log)
         truth = _open(stack, args.truth)

@@ -18,15 +18,19 @@ name            s      what happens
                        engaged and locked three times (from 2, 21 and 40 s) for 11 s each with
                        the paper's excitation on the engine torque (`vcan_sim.lockup`)
 ==============  =====  ======================================================================
+
+The drive cycles are the P2 hybrid's unless `ScenarioConfig.powertrain` is "conventional": then
+the conventional car drives them with its automatic gearbox (`vcan_sim.automatic`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from firmware_py.topology import CONVENTIONAL
+from firmware_py.topology import CONVENTIONAL, P2_HYBRID, TOPOLOGIES
 from firmware_py.vehicle import VehicleParams
 from vcan_sim import ecus, engine_map
+from vcan_sim.automatic import AutomaticCycleSupervisor
 from vcan_sim.cycles import CYCLE_FILES, load_cycle
 from vcan_sim.lockup import LockupSupervisor
 from vcan_sim.params import PlantParams, default_params
@@ -85,6 +89,9 @@ class ScenarioConfig:
             `LOCKUP_GRADE_PERCENT`).
         payload_kg: mass added to the vehicle, kg.
         gearbox_efficiency: mesh efficiency used in every gear instead of the table (None: the table).
+        powertrain: the car that drives it (`firmware_py.topology`): None, the scenario's own (the
+            P2 hybrid, the conventional car for `lockup`); "conventional" drives a drive cycle with
+            the automatic gearbox (`vcan_sim.automatic`).
     """
 
     name: str = "paper"
@@ -93,10 +100,18 @@ class ScenarioConfig:
     grade: GradeProfile | None = None
     payload_kg: float = 0.0
     gearbox_efficiency: float | None = None
+    powertrain: str | None = None
 
     def run_duration_s(self) -> float:
         """The run length, s."""
         return self.duration_s if self.duration_s is not None else default_duration_s(self.name)
+
+    @property
+    def topology(self) -> str:
+        """The powertrain that drives the scenario (`powertrain`, or the scenario's own)."""
+        if self.powertrain is not None:
+            return self.powertrain
+        return CONVENTIONAL if self.name in CONVENTIONAL_SCENARIOS else P2_HYBRID
 
 
 def build_simulation(
@@ -105,10 +120,19 @@ def build_simulation(
     """A ready-to-run Simulation of `config`; ValueError for an unknown scenario or bad values."""
     if config.name not in SCENARIOS:
         raise ValueError(f"unknown scenario {config.name!r} (choose from {', '.join(SCENARIOS)})")
+    topology = config.topology
+    if topology not in TOPOLOGIES:
+        raise ValueError(f"unknown powertrain {topology!r} (choose from {', '.join(TOPOLOGIES)})")
+    if topology == CONVENTIONAL and config.name in _PAPER_LIKE:
+        raise ValueError(
+            f"{config.name}: a P2 hybrid's scenario (a conventional car drives lockup or a drive cycle)"
+        )
+    if topology == P2_HYBRID and config.name == LOCKUP:
+        raise ValueError("lockup: the conventional car's scenario (a P2 hybrid drives paper)")
     if params is not None:
         p = params
     else:
-        p = PlantParams.from_nominal(conventional_vehicle()) if config.name == LOCKUP else default_params()
+        p = PlantParams.from_nominal(conventional_vehicle()) if topology == CONVENTIONAL else default_params()
     if config.gearbox_efficiency is not None:
         p = replace(p, gear_efficiencies=(config.gearbox_efficiency,) * len(p.gear_ratios))
     duration = config.run_duration_s()
@@ -153,7 +177,17 @@ def build_simulation(
         plant.gearbox_clutch_capacity_nm = p.gearbox_clutch_capacity_max_nm
         plant.gearbox_clutch_locked = True
         tcu = ecus.Tcu(p, 1)
-        supervisor = CycleSupervisor(plant, ems, tcu, cycle.reference)
+        if topology == CONVENTIONAL:
+            if p.converter is None:
+                raise ValueError(
+                    f"{config.name}: the plant has no torque converter (a conventional car's parameters)"
+                )
+            # the engine idling, the car held by the brakes: the converter creeps against them
+            plant.engine_speed_rad_s = plant.disc_speed_rad_s = p.engine.idle_speed_rad_s
+            plant.fuel_on = True
+            supervisor = AutomaticCycleSupervisor(plant, ems, tcu, cycle.reference)
+        else:
+            supervisor = CycleSupervisor(plant, ems, tcu, cycle.reference)
     return Simulation(plant, ems, tcu, supervisor, c_profile, grade, name=config.name, duration_s=duration)
 
 

@@ -70,15 +70,18 @@ CYCLE_SCENARIOS = frozenset(CYCLE_FILES)
 
 
 def _cycle_cases(seed: int) -> list[Case]:
-    """The four drive cycles with their grade and payload, and ageing, on one seed."""
+    """The four drive cycles with their grade and payload, and ageing, on one seed: driven by the
+    P2 hybrid, and by the conventional car (labels "conv-…")."""
     us06_grade = ((0.0, 0.0), (150.0, 3.0), (350.0, -2.0), (500.0, 0.0))
-    return [
+    p2 = [
         Case("wltc", 0.9, 1.0, seed, label="wltc"),
         Case("udds", 0.9, 1.0, seed, payload_kg=300.0, label="udds+300kg"),
         Case("us06", 1.1, 1.0, seed, grade=us06_grade, label="us06+grade"),
         Case("hwfet", 0.8, 1.0, seed, grade=((0.0, 2.0),), label="hwfet+2%"),
         Case("wltc", 1.0, 1.0, seed, c_end=0.85, label="wltc-ageing"),
     ]
+    conventional = [dataclasses.replace(c, powertrain=CONVENTIONAL, label=f"conv-{c.label}") for c in p2]
+    return p2 + conventional
 
 
 def cases_for(

@@ -116,6 +116,7 @@ class Case:
     noise_per_message: bool = False  # a noise stream per message (EcuBehaviour)
     clock_skew_ppm: float = 0.0  # each ECU's clock skew bound (EcuBehaviour): 0, fixed phases
     timing: str = FIXED  # the ECUs' transmission timing (EcuBehaviour, `vcan_sim.timing`)
+    powertrain: str | None = None  # the car that drives it (ScenarioConfig.powertrain): its own
 
     @property
     def name(self) -> str:
@@ -127,7 +128,9 @@ class Case:
 
     @property
     def topology(self) -> str:
-        """The powertrain the scenario plays (`firmware_py.topology`)."""
+        """The powertrain that drives the scenario (`firmware_py.topology`)."""
+        if self.powertrain is not None:
+            return self.powertrain
         return CONVENTIONAL if self.scenario in CONVENTIONAL_SCENARIOS else P2_HYBRID
 
 
@@ -147,7 +150,9 @@ class SimRun:
 def build_case(case: Case) -> tuple[Simulation, CProfile, float]:
     """The simulation of `case` (scenario, grade, payload, C's profile), the profile and the run's
     length, s."""
-    scenario = ScenarioConfig(case.scenario, case.duration_s, None, case.road(), case.payload_kg)
+    scenario = ScenarioConfig(
+        case.scenario, case.duration_s, None, case.road(), case.payload_kg, powertrain=case.powertrain
+    )
     total = scenario.run_duration_s()
     c_end = case.c_true if case.c_end is None else case.c_end
     c_profile = CProfile(case.c_true, c_end, total)
