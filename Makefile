@@ -47,6 +47,8 @@ test: lint typecheck pytest
 results: setup
 	$(BIN)/torquecomp bench accuracy --json results/accuracy.json
 	$(BIN)/torquecomp bench accuracy --validation --json results/accuracy-validation.json
+	$(BIN)/torquecomp bench accuracy --timing road --json results/accuracy-road.json
+	$(BIN)/torquecomp bench accuracy --timing road --validation --json results/accuracy-road-validation.json
 	$(BIN)/torquecomp bench faults --seeds 4 --json results/faults.json
 	$(BIN)/torquecomp bench phases --json results/phases.json
 	$(BIN)/torquecomp bench perf --json results/perf.json

@@ -1,6 +1,7 @@
 """`torquecomp bench report`: the README's Results section, rebuilt from the benches' JSON files.
 
 Reads `accuracy.json` (the tuning set), `accuracy-validation.json` (the validation set),
+`accuracy-road.json` and `accuracy-road-validation.json` (both on the road timing tier),
 `phases.json` (the ideal tier by sampling phase),
 `perf.json`, `hil.json` and `hil-flood.json` from the results folder
 (those present), renders their tables with the same functions the benches print with, and
@@ -68,6 +69,20 @@ def render(results: Path) -> str:
             "Production tier per case family, then the targets:",
             accuracy.families_table(val),
             accuracy.verdict_table(val),
+        )
+    for name, which in (("accuracy-road.json", "tuning"), ("accuracy-road-validation.json", "validation")):
+        road = _load(results / name)
+        if road is None:
+            continue
+        flag = " --validation" if which == "validation" else ""
+        parts += _section(
+            f"Accuracy on the road timing tier, {which} set",
+            f"The ECUs sending as a road car's did (`--timing road`: the torque and turbine speed "
+            f"22-40 ms apart, the wheels 3-23 ms; docs/laws.md section 9); {len(road['cases'])} runs in "
+            f"{road['wall_s']:.0f} s on {road['machine']['summary']} (`torquecomp bench accuracy --timing "
+            f"road{flag} --json {results}/{name}`). Production tier per case family, then the targets:",
+            accuracy.families_table(road),
+            accuracy.verdict_table(road),
         )
     ph = _load(results / "phases.json")
     if ph is not None:
