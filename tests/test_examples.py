@@ -199,3 +199,25 @@ def test_the_simulator_refuses_a_mapping_it_cannot_fill(
             ]
         )
     assert info.value.code == 2 and "a conventional car's mapping" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--contract-dbc", "x.dbc"], "give it with --contract-config"),
+        (["--contract-config", "no-such.toml"], "--contract-config no-such.toml"),
+        (
+            ["--contract-config", str(EXAMPLES / "toyota_2017_ref_pt.toml"), "--contract-dbc", "no-such.dbc"],
+            "no-such.dbc",
+        ),
+    ],
+)
+def test_vcan_sim_says_what_is_wrong_with_a_contract_to_write(
+    extra: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from vcan_sim.cli import main as vcan_sim
+
+    with pytest.raises(SystemExit) as info:
+        vcan_sim(["--scenario", "lockup", "--duration", "1", "--log", str(tmp_path / "x.log"), *extra])
+    err = capsys.readouterr().err
+    assert info.value.code == 2 and message in err and err.count("\n") == 1
