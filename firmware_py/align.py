@@ -67,6 +67,23 @@ MIN_GAP_S = 0.002
 AlignFunction = Callable[[Measurement, float, Measurement], None]
 
 
+def _emit_untimed(lines: list[str], attribute: str, pairs: list[tuple[str, int]]) -> None:
+    """A group's opening: its sample time read, and without one (NaN) its values copied as
+    received; the code after it is the `else:` branch's."""
+    lines.append(f"        tg = src.{attribute}")
+    lines.append("        if tg != tg:  # no receive time: as received")
+    lines.extend(f"            dst.{q} = src.{q}" for q, _ in pairs)
+    lines.append(f"            dst.{attribute} = nan")
+    lines.append("        else:")
+
+
+def _finish(lines: list[str]) -> str:
+    """The copied quantities, the return of `align`, and the whole source."""
+    lines.extend(f"        dst.{name} = src.{name}" for name in COPIED)
+    lines.append("    return align")
+    return "\n".join(lines) + "\n"
+
+
 def _source() -> str:
     """The generated `make()`, which returns `align(src, t_s, dst)` (see `SampleAligner.align`)
     with its state (per group the last two sample times, per quantity the last two values) in
@@ -89,11 +106,7 @@ def _source() -> str:
     for g, (attribute, quantities) in enumerate(GROUPS):
         pairs = list(zip(quantities, range(i, i + len(quantities)), strict=True))
         i += len(quantities)
-        emit(f"        tg = src.{attribute}")
-        emit("        if tg != tg:  # no receive time: as received")
-        lines.extend(f"            dst.{q} = src.{q}" for q, _ in pairs)
-        emit(f"            dst.{attribute} = nan")
-        emit("        else:")
+        _emit_untimed(lines, attribute, pairs)
         emit(f"            if tg != ct{g}:  # a new sample")
         emit(f"                pt{g} = ct{g}")
         emit(f"                ct{g} = tg")
@@ -112,9 +125,7 @@ def _source() -> str:
         emit("            else:  # one sample so far, or a gap: the latest")
         lines.extend(f"                dst.{q} = cv{j}" for q, j in pairs)
         emit(f"            dst.{attribute} = t")
-    lines.extend(f"        dst.{name} = src.{name}" for name in COPIED)
-    emit("    return align")
-    return "\n".join(lines) + "\n"
+    return _finish(lines)
 
 
 def _deep_source(depth: int, cubic: bool = False) -> str:
@@ -149,11 +160,7 @@ def _deep_source(depth: int, cubic: bool = False) -> str:
         pairs = list(zip(quantities, range(i, i + len(quantities)), strict=True))
         i += len(quantities)
         tr = f"tr{g}"
-        emit(f"        tg = src.{attribute}")
-        emit("        if tg != tg:  # no receive time: as received")
-        lines.extend(f"            dst.{q} = src.{q}" for q, _ in pairs)
-        emit(f"            dst.{attribute} = nan")
-        emit("        else:")
+        _emit_untimed(lines, attribute, pairs)
         emit(f"            if tg != {tr}[h{g}]:  # a new sample")
         emit(f"                h{g} = (h{g} + 1) % {depth}")
         emit(f"                {tr}[h{g}] = tg")
@@ -213,9 +220,7 @@ def _deep_source(depth: int, cubic: bool = False) -> str:
         emit("                else:  # a gap: the later sample")
         lines.extend(f"                    dst.{q} = vr{j}[a]" for q, j in pairs)
         emit(f"            dst.{attribute} = t")
-    lines.extend(f"        dst.{name} = src.{name}" for name in COPIED)
-    emit("    return align")
-    return "\n".join(lines) + "\n"
+    return _finish(lines)
 
 
 class SampleAligner:

@@ -117,21 +117,23 @@ def test_loop_takes_the_delay_from_the_slowest_aligned_message(shipped_config) -
     assert loop.aligner.delay_s == pytest.approx(0.1) and loop.aligner.max_span_s >= 0.3
 
 
-def _feed(aligner: SampleAligner, times: list[float], t_end: float) -> list[tuple[float, float]]:
-    """Frames of a linear signal (its value its receive time) at `times`, the loop stepping every
-    10 ms to `t_end`: (instant, aligned value) of every step once the history is full."""
+def _feed(
+    aligner: SampleAligner, times: list[float], f: Callable[[float], float] = float, start_s: float = 0.2
+) -> list[tuple[float, float]]:
+    """Wheel-speed frames at `times` whose value is `f` of their receive time, the loop stepping
+    every 10 ms to the last: (instant, aligned value) of every step after `start_s`, once the
+    history reaches back past the instant."""
     src, dst = Measurement(), Measurement()
-    out = []
-    i = 0
-    for k in range(1, round(t_end / 0.01) + 1):
+    out, i = [], 0
+    for k in range(1, round(times[-1] / 0.01)):
         t_step = 0.01 * k
         while i < len(times) and times[i] <= t_step:
-            src.wheel_speed_fl_rad_s = src.wheel_speed_fr_rad_s = times[i]
-            src.wheel_speed_rl_rad_s = src.wheel_speed_rr_rad_s = times[i]
+            src.wheel_speed_fl_rad_s = src.wheel_speed_fr_rad_s = f(times[i])
+            src.wheel_speed_rl_rad_s = src.wheel_speed_rr_rad_s = f(times[i])
             src.wheel_speed_t_s = times[i]
             i += 1
         aligner.align(src, t_step, dst)
-        if t_step > 0.2:
+        if t_step > start_s:
             out.append((t_step - aligner.delay_s, dst.wheel_speed_fl_rad_s))
     return out
 
@@ -145,10 +147,10 @@ def test_a_delay_longer_than_the_gaps_reaches_back_through_a_deep_history() -> N
         times.append(round(t, 6))
     depth = SampleAligner.depth_for(0.042, 0.01)
     assert depth >= 2 + 0.042 / 0.003
-    for instant, value in _feed(SampleAligner(0.042, max_span_s=0.126, depth=depth), times, 2.0):
+    for instant, value in _feed(SampleAligner(0.042, max_span_s=0.126, depth=depth), times):
         assert value == pytest.approx(instant, abs=1e-9)  # the value at the instant itself
     # the last two samples alone cannot reach back: the older one is held, several ms off
-    shallow = _feed(SampleAligner(0.042, max_span_s=0.126), times, 2.0)
+    shallow = _feed(SampleAligner(0.042, max_span_s=0.126), times)
     assert max(value - instant for instant, value in shallow) > 0.01
 
 
@@ -211,30 +213,11 @@ def test_the_loop_takes_a_configured_alignment_delay(shipped_config) -> None:
         dataclasses.replace(shipped_config.loop, align_interpolation="spline")
 
 
-def _polynomial_feed(
-    aligner: SampleAligner, times: list[float], f: Callable[[float], float]
-) -> list[tuple[float, float]]:
-    """Frames of `f` at `times`, the loop stepping every 10 ms: (instant, aligned value) once the
-    history reaches back past the instant."""
-    src, dst = Measurement(), Measurement()
-    out, i = [], 0
-    for k in range(1, round(times[-1] / 0.01)):
-        t_step = 0.01 * k
-        while i < len(times) and times[i] <= t_step:
-            src.engine_torque_nominal_nm = f(times[i])
-            src.engine_torque_t_s = times[i]
-            i += 1
-        aligner.align(src, t_step, dst)
-        if t_step > 0.3:
-            out.append((t_step - aligner.delay_s, dst.engine_torque_nominal_nm))
-    return out
-
-
 def test_cubic_interpolation_is_exact_for_a_cubic_between_irregular_samples() -> None:
     rng = random.Random(5)
     times, t = [], 0.0
     while t < 2.0:
-        t += rng.uniform(0.022, 0.040)  # a road car's torque frames
+        t += rng.uniform(0.022, 0.040)  # a road car's torque and turbine-speed frames
         times.append(round(t, 6))
 
     def cubic(x: float) -> float:
@@ -242,7 +225,7 @@ def test_cubic_interpolation_is_exact_for_a_cubic_between_irregular_samples() ->
 
     # behind two gaps: four samples around every instant, the cubic itself
     deep = SampleAligner(0.085, max_span_s=0.3, depth=SampleAligner.depth_for(0.085, 0.01), cubic=True)
-    for instant, value in _polynomial_feed(deep, times, cubic):
+    for instant, value in _feed(deep, times, cubic, 0.3):
         assert value == pytest.approx(cubic(instant), abs=1e-9)
 
     # behind one gap the instant is often in the newest: the quadratic through three, exact for a
@@ -251,10 +234,10 @@ def test_cubic_interpolation_is_exact_for_a_cubic_between_irregular_samples() ->
         return 1.0 + 2.0 * x - 30.0 * x * x
 
     near = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01), cubic=True)
-    for instant, value in _polynomial_feed(near, times, quadratic):
+    for instant, value in _feed(near, times, quadratic, 0.3):
         assert value == pytest.approx(quadratic(instant), abs=1e-9)
     linear = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01))
-    off = [value - quadratic(instant) for instant, value in _polynomial_feed(linear, times, quadratic)]
+    off = [value - quadratic(instant) for instant, value in _feed(linear, times, quadratic, 0.3)]
     assert max(off) < 0.0 and min(off) < -1e-3  # the chord of a concave signal lies below it
     with pytest.raises(ValueError, match="at least 4"):
         SampleAligner(0.042, max_span_s=0.126, depth=2, cubic=True)

@@ -13,10 +13,9 @@ engine at zero torque, its drag and the converter's coasting torque still act).
   the gearbox clutch opens and on speed control to the new gear's turbine speed (with the
   converter's slip) while it synchronises.
 - **Lock-up** in gear `LOCKUP_MIN_GEAR` and above, with the turbine above `LOCKUP_ON_RAD_S`, the
-  driver asking for traction and no shift for `LOCKUP_DELAY_S`: a slip-controlled engagement, the
-  capacity ramping over `ENGAGE_RAMP_S` to the engine's torque plus `SLIP_MARGIN_NM` until the
-  slip closes, then full; released (over `RELEASE_S`) below `LOCKUP_OFF_RAD_S`, when the driver
-  brakes or lifts for `LIFT_RELEASE_S`, or for a shift.
+  driver asking for traction and no shift for `LOCKUP_DELAY_S`: the `lockup` scenario's
+  slip-controlled engagement and release (`vcan_sim.lockup.LockupClutch`); released below
+  `LOCKUP_OFF_RAD_S`, when the driver brakes or lifts for `LIFT_RELEASE_S`, or for a shift.
 - **Standstill**: the brakes hold the car, first gear, the engine idling (the converter creeps).
 
 The gearbox controller reports the lock-up state as the `lockup` scenario does
@@ -30,15 +29,10 @@ from firmware_py.measurement import CLUTCH_LOCKED, CLUTCH_OPEN
 from vcan_sim import ecus, engine_map
 from vcan_sim.converter import fluid_torques
 from vcan_sim.driver import SpeedDriver
+from vcan_sim.lockup import LU_OPEN, LockupClutch
 from vcan_sim.params import RPM_PER_RAD_S
 from vcan_sim.plant import Plant
 from vcan_sim.supervisor import SpeedReference, reported_clutch_state
-
-# Lock-up phases.
-LU_OPEN = 0
-LU_ENGAGE = 1
-LU_LOCKED = 2
-LU_RELEASE = 3
 
 
 class AutomaticCycleSupervisor:
@@ -56,10 +50,6 @@ class AutomaticCycleSupervisor:
     LOCKUP_OFF_RAD_S = 1050.0 / RPM_PER_RAD_S
     LOCKUP_DELAY_S = 1.0
     LIFT_RELEASE_S = 1.5
-    ENGAGE_RAMP_S = 0.6
-    SLIP_MARGIN_NM = 15.0
-    LOCKUP_RAMP_S = 0.3
-    RELEASE_S = 0.4
     LOCK_DEBOUNCE_S = 0.03
     HOLD_BRAKE_NM = 1500.0
     #: The turbine speed wanted while a shift synchronises is the gear's times this (the converter's
@@ -77,10 +67,7 @@ class AutomaticCycleSupervisor:
         self.tcu = tcu
         self.reference = reference
         self.driver = SpeedDriver(plant)
-        self.phase = LU_OPEN
-        self.phase_time_s = 0.0
-        self._cap_max = plant.params.engine_clutch_capacity_max_nm
-        self._release_from_nm = 0.0
+        self.clutch = LockupClutch(plant.params.engine_clutch_capacity_max_nm)
         self.clutch_capacity_cmd_nm = 0.0
         self.clutch_state_reported = CLUTCH_OPEN
         self.hybrid_mode = 0
@@ -89,10 +76,6 @@ class AutomaticCycleSupervisor:
         self._lift_s = 0.0  # how long the driver has asked for none
         ems.run_request = True
         ems.mode = ecus.MODE_IDLE
-
-    def _enter(self, phase: int) -> None:
-        self.phase = phase
-        self.phase_time_s = 0.0
 
     def _torque_ratio(self) -> float:
         """The converter's torque ratio at the current speeds (1 when locked or coasting)."""
@@ -129,8 +112,8 @@ class AutomaticCycleSupervisor:
                 wanted = 1
         shift_wanted = wanted != tcu.gear
         # lock-up clutch
-        self.phase_time_s += dt_s
-        tau = self.phase_time_s
+        clutch = self.clutch
+        clutch.tick(dt_s)
         release = (
             shift_wanted
             or tcu.shift_in_progress
@@ -138,38 +121,21 @@ class AutomaticCycleSupervisor:
             or self._lift_s >= self.LIFT_RELEASE_S
             or (not traction and wheel_nm < 0.0)
         )
-        if self.phase in (LU_ENGAGE, LU_LOCKED) and release:
-            self._release_from_nm = self.clutch_capacity_cmd_nm
-            self._enter(LU_RELEASE)
-            tau = 0.0
-        if self.phase == LU_RELEASE:
-            x = tau / self.RELEASE_S
-            self.clutch_capacity_cmd_nm = self._release_from_nm * (1.0 - x) if x < 1.0 else 0.0
-            if x >= 1.0 and not plant.engine_clutch_locked:
-                self._enter(LU_OPEN)
-        if self.phase == LU_OPEN:
-            self.clutch_capacity_cmd_nm = 0.0
-            if (
+        if release:
+            clutch.release()
+        clutch.update(
+            input_nm,
+            self.clutch_state_reported == CLUTCH_LOCKED,
+            plant.engine_clutch_locked,
+            lambda: (
                 not release
                 and tcu.gear >= self.LOCKUP_MIN_GEAR
                 and wt > self.LOCKUP_ON_RAD_S
                 and self._traction_s >= self.LOCKUP_DELAY_S
-            ):
-                self._enter(LU_ENGAGE)
-                tau = 0.0
-        if self.phase == LU_ENGAGE:
-            x = tau / self.ENGAGE_RAMP_S
-            target = max(input_nm, 0.0) + self.SLIP_MARGIN_NM
-            self.clutch_capacity_cmd_nm = target * (x if x < 1.0 else 1.0)
-            if self.clutch_state_reported == CLUTCH_LOCKED:
-                self._release_from_nm = self.clutch_capacity_cmd_nm
-                self._enter(LU_LOCKED)
-                tau = 0.0
-        if self.phase == LU_LOCKED:
-            x = tau / self.LOCKUP_RAMP_S
-            start = self._release_from_nm
-            self.clutch_capacity_cmd_nm = start + (self._cap_max - start) * (x if x < 1.0 else 1.0)
-        if shift_wanted and self.phase == LU_OPEN and not plant.engine_clutch_locked:
+            ),
+        )
+        self.clutch_capacity_cmd_nm = clutch.capacity_cmd_nm
+        if shift_wanted and clutch.phase == LU_OPEN and not plant.engine_clutch_locked:
             tcu.request_gear(wanted)
         # engine: idle at standstill, zero torque while the gearbox clutch opens, speed control to
         # the new gear while it synchronises, else the driver's torque through the converter
