@@ -128,6 +128,13 @@ def _source() -> str:
     return _finish(lines)
 
 
+#: The groups cubic interpolation applies to (`SampleAligner.cubic`): the torques, whose
+#: curvature linear interpolation between 33 ms frames turns into a bias of Ĉ (+0.0045 measured,
+#: docs/laws.md section 9). The speeds stay linear: their interpolation showed no such bias, and
+#: the polynomial's weights, above 1 between uneven gaps, would amplify their noise.
+CUBIC_GROUPS = frozenset({"engine_torque_t_s", "motor_torque_t_s"})
+
+
 def _deep_source(depth: int, cubic: bool = False) -> str:
     """The generated `make()` of an aligner that keeps each group's last `depth` samples (a ring
     of preallocated lists) and interpolates between the two around the instant, wherever in the
@@ -160,6 +167,7 @@ def _deep_source(depth: int, cubic: bool = False) -> str:
         pairs = list(zip(quantities, range(i, i + len(quantities)), strict=True))
         i += len(quantities)
         tr = f"tr{g}"
+        group_cubic = cubic and attribute in CUBIC_GROUPS
         _emit_untimed(lines, attribute, pairs)
         emit(f"            if tg != {tr}[h{g}]:  # a new sample")
         emit(f"                h{g} = (h{g} + 1) % {depth}")
@@ -185,7 +193,7 @@ def _deep_source(depth: int, cubic: bool = False) -> str:
         emit(f"                span = {tr}[a] - {tr}[b]")
         emit("                if 0.0 < span <= max_span:")
         body = "                    "
-        if cubic:
+        if group_cubic:
             emit(f"{body}c = (h{g} - kb - 1) % {depth}  # the sample before b")
             emit(f"{body}x0 = {tr}[c]")
             emit(f"{body}x1 = {tr}[b]")
@@ -231,8 +239,9 @@ class SampleAligner:
         max_span_s: two samples further apart than this are not interpolated between, s.
         depth: the samples kept per message group: 2 (the last two), or more for a delay longer
             than a message's gaps (`depth_for`), the instant then found in that history.
-        cubic: interpolate with the polynomial through four (three) samples around the instant
-            instead of linearly between two (`_deep_source`; it keeps a deep history).
+        cubic: interpolate the torques (`CUBIC_GROUPS`) with the polynomial through four (three)
+            samples around the instant instead of linearly between two (`_deep_source`; it keeps
+            a deep history).
         align: `align(src, t_s, dst)` fills `dst` from `src` for the step at `t_s` (s, the
             loop's clock); generated straight-line code.
     """

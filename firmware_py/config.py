@@ -274,8 +274,9 @@ class LoopConfig:
     #: samples).
     align_delay_s: float = 0.0
     #: How the inputs are evaluated between their samples: "linear" (between the two around the
-    #: instant) or "cubic" (the polynomial through the four around it, three in the newest gap:
-    #: frames 20-40 ms apart, where linear interpolation attenuates a 2 Hz torque by 0.5 %).
+    #: instant) or "cubic" (the torques by the polynomial through the four around it, three in the
+    #: newest gap, the speeds linear: for frames 20-40 ms apart, where linear interpolation
+    #: attenuates a 2 Hz torque by 0.5 %; `firmware_py.align.CUBIC_GROUPS`).
     align_interpolation: str = "linear"
 
     def __post_init__(self) -> None:

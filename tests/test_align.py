@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import pytest
 
-from firmware_py.align import ALIGNED, SampleAligner, StateDelay
+from firmware_py.align import ALIGNED, GROUPS, SampleAligner, StateDelay
 from firmware_py.measurement import SAMPLE_TIMES, Measurement
 
 
@@ -118,23 +118,28 @@ def test_loop_takes_the_delay_from_the_slowest_aligned_message(shipped_config) -
 
 
 def _feed(
-    aligner: SampleAligner, times: list[float], f: Callable[[float], float] = float, start_s: float = 0.2
+    aligner: SampleAligner,
+    times: list[float],
+    f: Callable[[float], float] = float,
+    start_s: float = 0.2,
+    group: str = "wheel_speed_t_s",
 ) -> list[tuple[float, float]]:
-    """Wheel-speed frames at `times` whose value is `f` of their receive time, the loop stepping
-    every 10 ms to the last: (instant, aligned value) of every step after `start_s`, once the
-    history reaches back past the instant."""
+    """Frames of one aligner group (its sample-time attribute) at `times`, every quantity of it
+    `f` of the receive time, the loop stepping every 10 ms to the last: (instant, aligned value of
+    its first quantity) of every step after `start_s`, once the history reaches back past it."""
+    quantities = dict(GROUPS)[group]
     src, dst = Measurement(), Measurement()
     out, i = [], 0
     for k in range(1, round(times[-1] / 0.01)):
         t_step = 0.01 * k
         while i < len(times) and times[i] <= t_step:
-            src.wheel_speed_fl_rad_s = src.wheel_speed_fr_rad_s = f(times[i])
-            src.wheel_speed_rl_rad_s = src.wheel_speed_rr_rad_s = f(times[i])
-            src.wheel_speed_t_s = times[i]
+            for q in quantities:
+                setattr(src, q, f(times[i]))
+            setattr(src, group, times[i])
             i += 1
         aligner.align(src, t_step, dst)
         if t_step > start_s:
-            out.append((t_step - aligner.delay_s, dst.wheel_speed_fl_rad_s))
+            out.append((t_step - aligner.delay_s, getattr(dst, quantities[0])))
     return out
 
 
@@ -213,6 +218,9 @@ def test_the_loop_takes_a_configured_alignment_delay(shipped_config) -> None:
         dataclasses.replace(shipped_config.loop, align_interpolation="spline")
 
 
+TORQUE = "engine_torque_t_s"
+
+
 def test_cubic_interpolation_is_exact_for_a_cubic_between_irregular_samples() -> None:
     rng = random.Random(5)
     times, t = [], 0.0
@@ -225,7 +233,7 @@ def test_cubic_interpolation_is_exact_for_a_cubic_between_irregular_samples() ->
 
     # behind two gaps: four samples around every instant, the cubic itself
     deep = SampleAligner(0.085, max_span_s=0.3, depth=SampleAligner.depth_for(0.085, 0.01), cubic=True)
-    for instant, value in _feed(deep, times, cubic, 0.3):
+    for instant, value in _feed(deep, times, cubic, 0.3, TORQUE):
         assert value == pytest.approx(cubic(instant), abs=1e-9)
 
     # behind one gap the instant is often in the newest: the quadratic through three, exact for a
@@ -234,10 +242,13 @@ def test_cubic_interpolation_is_exact_for_a_cubic_between_irregular_samples() ->
         return 1.0 + 2.0 * x - 30.0 * x * x
 
     near = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01), cubic=True)
-    for instant, value in _feed(near, times, quadratic, 0.3):
+    for instant, value in _feed(near, times, quadratic, 0.3, TORQUE):
         assert value == pytest.approx(quadratic(instant), abs=1e-9)
     linear = SampleAligner(0.042, max_span_s=0.126, depth=SampleAligner.depth_for(0.042, 0.01))
-    off = [value - quadratic(instant) for instant, value in _feed(linear, times, quadratic, 0.3)]
+    off = [value - quadratic(instant) for instant, value in _feed(linear, times, quadratic, 0.3, TORQUE)]
     assert max(off) < 0.0 and min(off) < -1e-3  # the chord of a concave signal lies below it
+    # the speeds stay linear under cubic: off by the curvature term as with linear
+    speeds = _feed(near, times, quadratic, 0.3)
+    assert speeds == _feed(linear, times, quadratic, 0.3)
     with pytest.raises(ValueError, match="at least 4"):
         SampleAligner(0.042, max_span_s=0.126, depth=2, cubic=True)

@@ -34,7 +34,7 @@ from firmware_py.measurement import Measurement
 from firmware_py.wiring import build_compensator, with_estimator_overrides
 from vcan_sim.candump import DEFAULT_EPOCH_S
 
-from .cases import _NAMES, TICK_S, Case, SimRun, run_ideal, simulate
+from .cases import _NAMES, ROAD, TICK_S, Case, SimRun, road_timing_config, run_ideal, simulate
 
 #: Swap group -> the quantities it replaces (the aligner's groups, named by quantity).
 SWAP_GROUPS: dict[str, tuple[str, ...]] = {
@@ -77,7 +77,10 @@ class _Tap:
 
 
 def record(config: Config, run: SimRun, law: str) -> Recording:
-    """Replay `run`'s frames as the production tier does, recording every estimator step."""
+    """Replay `run`'s frames as the production tier does (on the road tier with
+    `road_timing_config`), recording every estimator step."""
+    if run.case.timing == ROAD:
+        config = road_timing_config(config)
     cfg = with_estimator_overrides(config, law, run.case.c0)
     comp = build_compensator(cfg, NullSink())
     loop = comp.loop
