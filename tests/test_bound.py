@@ -154,6 +154,10 @@ def test_the_validation_set_is_large_and_disjoint_from_the_tuning_set() -> None:
         assert len({c.seed for c in validation if c.name == label}) >= 3
     assert {c.clock_skew_ppm for c in tuning + validation} == {0.0}  # one clock unless asked
     assert {c.clock_skew_ppm for c in cases_for(quick=True, clock_skew_ppm=80.0)} == {80.0}
+    assert {c.timing for c in tuning + validation} == {"fixed"}  # the road tier only when asked
+    assert {c.timing for c in cases_for(quick=False, validation=True, timing="road")} == {"road"}
+    conventional = [c for c in validation if c.name.startswith("conv-")]
+    assert {c.topology for c in conventional} == {"conventional"} and len(conventional) == 15
 
 
 def test_bench_accuracy_refuses_a_bad_clock_skew(capsys: pytest.CaptureFixture[str]) -> None:
