@@ -33,8 +33,9 @@ from firmware_py.loop import NullSink, replay_frames
 from firmware_py.measurement import Measurement
 from firmware_py.wiring import build_compensator, with_estimator_overrides
 from vcan_sim.candump import DEFAULT_EPOCH_S
+from vcan_sim.timing import ROAD
 
-from .cases import _NAMES, ROAD, TICK_S, Case, SimRun, road_timing_config, run_ideal, simulate
+from .cases import _NAMES, TICK_S, Case, SimRun, road_timing_config, run_ideal, simulate
 
 #: Swap group -> the quantities it replaces (the aligner's groups, named by quantity).
 SWAP_GROUPS: dict[str, tuple[str, ...]] = {
