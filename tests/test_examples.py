@@ -221,3 +221,25 @@ def test_vcan_sim_says_what_is_wrong_with_a_contract_to_write(
         vcan_sim(["--scenario", "lockup", "--duration", "1", "--log", str(tmp_path / "x.log"), *extra])
     err = capsys.readouterr().err
     assert info.value.code == 2 and message in err and err.count("\n") == 1
+
+
+def test_the_recoder_refuses_a_sum_it_cannot_split(tmp_path: Path) -> None:
+    from firmware_py.config import default_config_path
+    from vcan_sim.recode import RecodeError, Recoder
+
+    text = (
+        (EXAMPLES / "hyundai_kia_generic.toml")
+        .read_text()
+        .replace(
+            'unit = "%", times = "engine_torque_reference_nm" }',
+            'unit = "%", plus = "engine_torque_reference_nm" }',
+            1,
+        )
+    )
+    text = text.replace(
+        'dbc = "hyundai_kia_generic.dbc"', f'dbc = "{FILES / "hyundai_kia_generic_subset.dbc"}"'
+    )
+    target = tmp_path / "sum.toml"
+    target.write_text(text)
+    with pytest.raises(RecodeError, match="plus"):
+        Recoder(load_config(default_config_path("conventional")), load_config(target))

@@ -16,7 +16,8 @@ car's would: its IDs, bit positions, scales, multiplexing and integrity profile.
 - A quantity sent as a percentage of a reference (`times`) is sent as its value over
   `reference_torque_nm`, and the reference's message, multiplexed or not, goes out with the
   frames that need it, cycling through its multiplexer values (the reference in its own).
-- Signals the target maps to nothing are sent as 0 (raw).
+- Signals the target maps to nothing are sent as 0 (raw). A quantity sent as a sum of two
+  signals (`plus`) is refused: how to split it is the car's, not the mapping's.
 
 Pure apart from loading the two contracts: the recoding is a function of the frames.
 """
@@ -102,8 +103,6 @@ class Recoder:
                 self._supplier.setdefault(f.quantity, rx.key)
         targets = self._targets(target)
         self._by_source = self._schedule(targets, target)
-        self.frames_in = 0
-        self.frames_out = 0
 
     def _targets(self, config: Config) -> dict[str, _Target]:
         """The target messages and the source of each of their signals."""
@@ -118,6 +117,10 @@ class Recoder:
                 targets[message.name] = self._target(message, config)
             if ref.above is not None:
                 continue  # a reading of a signal another input supplies (or, alone, below)
+            if ref.plus:
+                raise RecodeError(
+                    f"{config.source}: contract.inputs.{name}: a sum (plus) the simulator cannot split"
+                )
             supplied.add((message.name, ref.signal))
             quantity = slot(topology, name)
             s = _Signal(
@@ -189,7 +192,6 @@ class Recoder:
         m = decoder.measurement
         by_source = self._by_source
         for t_us, can_id, data in frames:
-            self.frames_in += 1
             key = key_of(can_id & 0x1FFFFFFF, can_id > 0x7FF)
             if not decoder.decode(key, data, t_us * 1e-6):
                 continue
@@ -201,7 +203,6 @@ class Recoder:
                     # due a cycle later, on a clock of its own (no burst after a slow stretch)
                     t.due_us = max(t.due_us + t.cycle_us, t_us - t.cycle_us)
                     yield t_us + round(k * FRAME_GAP_S * 1e6), self._id(t), self._encode(t, m)
-                    self.frames_out += 1
                     k += 1
 
     @staticmethod
