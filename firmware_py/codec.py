@@ -421,6 +421,16 @@ class FrameCodec:
             self._claim(targets, message, signal, quantity, cfg, key, "carries", "one output per signal")
             if signal.is_float:
                 raise ConfigError(cfg, key, f"floating-point signal {signal.name!r}", "an integer signal")
+            for option, given in (
+                ("lookup", bool(ref.lookup)),
+                ("times", bool(ref.times)),
+                ("plus", bool(ref.plus)),
+                ("above", ref.above is not None),
+            ):
+                if given:  # an input's options: an output has no use for them
+                    raise ConfigError(
+                        cfg, f"{key}.{option}", "an input's option", "unit, scale and offset only"
+                    )
             unit = {"%": 0.01, "1": 1.0, "Nm": 1.0}.get(ref.unit)
             if unit is None:
                 raise ConfigError(cfg, f"{key}.unit", repr(ref.unit), 'one of "1", "%", "Nm" for an output')

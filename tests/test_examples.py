@@ -243,3 +243,21 @@ def test_the_recoder_refuses_a_sum_it_cannot_split(tmp_path: Path) -> None:
     target.write_text(text)
     with pytest.raises(RecodeError, match="plus"):
         Recoder(load_config(default_config_path("conventional")), load_config(target))
+
+
+@pytest.mark.parametrize("option", ["above = 0.5", "lookup = [0, 1]", 'times = "gear"'])
+def test_an_output_refuses_an_inputs_option(option: str, tmp_path: Path) -> None:
+    from firmware_py.errors import ConfigError
+    from tests.conftest import SHIPPED_TOML
+
+    old = 'c_hat = { message = "TQC_1", signal = "CHat", unit = "1" }'
+    text = SHIPPED_TOML.read_text()
+    assert old in text
+    text = text.replace(old, old[:-2] + f", {option} }}").replace(
+        'dbc = "torquecomp_p2.dbc"', f'dbc = "{ROOT / "dbc" / "torquecomp_p2.dbc"}"'
+    )
+    path = tmp_path / "out.toml"
+    path.write_text(text)
+    config = load_config(path)
+    with pytest.raises(ConfigError, match=f"contract.outputs.c_hat.{option.split()[0]}"):
+        FrameCodec.from_contract(config.contract, config.vehicle)
