@@ -52,10 +52,13 @@ class AutomaticCycleSupervisor:
     LIFT_RELEASE_S = 1.5
     LOCK_DEBOUNCE_S = 0.03
     HOLD_BRAKE_NM = 1500.0
-    #: The turbine speed wanted while a shift synchronises is the gear's times this (the converter's
-    #: slip at light load), and the engine's speed target this much above it, rad/s.
+    #: While a shift synchronises, the engine's speed target is the new gear's turbine speed plus
+    #: this (the converter's slip at light load), rad/s.
     SYNC_SLIP_RAD_S = 30.0
     FULL_LOAD_FRACTION = 0.95
+    #: Below idle speed with the lock-up open, a request under this is left to the idle
+    #: controller, which keeps the engine turning while the car crawls, N·m.
+    CRAWL_TORQUE_NM = 5.0
 
     def __init__(self, plant: Plant, ems: ecus.EngineEcu, tcu: ecus.Tcu, reference: SpeedReference) -> None:
         if plant.params.converter is None:
@@ -157,7 +160,11 @@ class AutomaticCycleSupervisor:
             request = input_nm if locked else input_nm / self._torque_ratio()
             full = self.FULL_LOAD_FRACTION * engine_map.max_net_nm(p.engine, plant.engine_speed_rad_s)
             request = 0.0 if request < 0.0 else full if request > full else request
-            if not locked and plant.engine_speed_rad_s < p.engine.idle_speed_rad_s and request < 5.0:
+            if (
+                not locked
+                and plant.engine_speed_rad_s < p.engine.idle_speed_rad_s
+                and request < self.CRAWL_TORQUE_NM
+            ):
                 ems.mode = ecus.MODE_IDLE  # crawling: the idle controller keeps the engine turning
             ems.torque_request_nm = request
         ems.run_request = True
