@@ -1,7 +1,7 @@
 """Transmission timing tiers: when each ECU frame is sampled. Pure (the draws come from a given RNG).
 
-- ``fixed`` (the default, what the production tier has always been): every message at its DBC
-  cycle time (10 ms in the shipped contracts), at a phase drawn once per ECU (`vcan_sim.stream`).
+- ``fixed`` (the default: the production tier's timing): every message at its DBC cycle time
+  (10 ms in the shipped contracts), at a phase drawn once per ECU (`vcan_sim.stream`).
 - ``road``: as a conventional car's powertrain frames were logged on the road (the figures of
   `ROAD_GAPS_S`, consecutive frames' time apart: 1st percentile, median, 99th percentile): each
   message's gaps drawn independently, frame after frame, from a distribution with those three
@@ -30,7 +30,7 @@ ROAD = "road"
 TIMINGS = (FIXED, ROAD)
 
 #: Gaps between consecutive frames, s: (1st percentile, median, 99th percentile), logged on the
-#: road on a conventional car (issue "Real vehicles", item 8): engine speed 23 ms (16-34 ms),
+#: road on a conventional car: engine speed 23 ms (16-34 ms),
 #: engine torque and turbine speed 33 ms (22-40 ms), wheel speeds 11 ms (3-23 ms).
 ENGINE_SPEED_GAPS_S = (0.016, 0.023, 0.034)
 TORQUE_GAPS_S = (0.022, 0.033, 0.040)
