@@ -174,6 +174,14 @@ def test_a_simulated_drive_written_in_the_example_contract_is_estimated_through_
     db = cantools.database.load_file(str(dbc), strict=True)
     assert ids == {f"{m.frame_id:03X}" for m in db.messages}  # the car's IDs, none of ours
     capsys.readouterr()
+    # the road tier's timing kept, message by message, but for a display message on its own cycle
+    assert torquecomp(["dbc", "decode", str(log), "--dbc", str(dbc), "--gaps", "--json"]) == 0
+    gaps = json.loads(capsys.readouterr().out)
+    for message, g in gaps.items():
+        if message == "ECT1S92":
+            assert g["median_ms"] == pytest.approx(100.0, abs=2.0)
+        else:
+            assert g["p99_ms"] < 41.0 and 10.0 < g["median_ms"] < 34.0, message
     assert torquecomp(["replay", str(log), "--config", str(config), "--dbc", str(dbc), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert sum(result["rejected"].values()) == 0 and result["inputs_never_seen"] == {}
@@ -261,3 +269,14 @@ def test_an_output_refuses_an_inputs_option(option: str, tmp_path: Path) -> None
     config = load_config(path)
     with pytest.raises(ConfigError, match=f"contract.outputs.c_hat.{option.split()[0]}"):
         FrameCodec.from_contract(config.contract, config.vehicle)
+
+
+def test_frame_gaps_are_nearest_rank_percentiles_in_ms() -> None:
+    from firmware_py.commands.dbc import frame_gaps
+
+    times = [0.0, 0.010, 0.030, 0.040, 0.050]  # gaps 10, 20, 10, 10 ms
+    g = frame_gaps(times)
+    assert g["frames"] == 5
+    assert g["p01_ms"] == pytest.approx(10.0) and g["median_ms"] == pytest.approx(10.0)
+    assert g["p99_ms"] == pytest.approx(20.0)
+    assert frame_gaps([1.0]) == {"frames": 1, "p01_ms": None, "median_ms": None, "p99_ms": None}

@@ -7,10 +7,10 @@ car's would: its IDs, bit positions, scales, multiplexing and integrity profile.
 
 - A target message is sent at the time of the source frame that supplies most of its inputs (its
   *primary* source; the others' latest values ride with it), 0.13 ms apart when one frame makes
-  several; a message configured slower than its source goes out with the first source frame
-  after it is due, on its own cycle time (a display message's gear every 100 ms, not with every
-  turbine-speed frame). Its counter advances per frame by its profile's rule; its checksum is
-  its profile's.
+  several, keeping the source's timing; a message configured more than twice as slow as its
+  source's mean gap goes out with the first source frame after it is due, on its own cycle time
+  (a display message's gear every 100 ms, not with every turbine-speed frame). Its counter
+  advances per frame by its profile's rule; its checksum is its profile's.
 - An input read as a threshold (`above`) is a reading of a signal another input supplies: nothing
   of its own is sent. A signal only a threshold reads is sent at the value that gives the state.
 - A quantity sent as a percentage of a reference (`times`) is sent as its value over
@@ -37,6 +37,11 @@ from vcan_sim.attacks import SimFrame
 
 #: Between two target frames that one source frame makes, s.
 FRAME_GAP_S = 0.00013
+#: A target message configured this many times slower than its source's mean gap goes out on its
+#: own cycle time; the others with every source frame, keeping the source's timing.
+_SLOWER = 2.0
+#: Weight of a new gap in a source's running mean gap.
+_GAP_WEIGHT = 0.05
 #: The reference torque a percentage is sent against (`SignalRef.times`), N·m.
 DEFAULT_REFERENCE_TORQUE_NM = 300.0
 
@@ -191,15 +196,23 @@ class Recoder:
         decoder = self._decoder
         m = decoder.measurement
         by_source = self._by_source
+        last_us: dict[int, int] = {}  # each source's latest frame, µs
+        gap_us: dict[int, float] = {}  # and the running mean of its gaps, µs
         for t_us, can_id, data in frames:
             key = key_of(can_id & 0x1FFFFFFF, can_id > 0x7FF)
             if not decoder.decode(key, data, t_us * 1e-6):
                 continue
+            if key in last_us:
+                gap = t_us - last_us[key]
+                gap_us[key] = gap_us.get(key, gap) + _GAP_WEIGHT * (gap - gap_us.get(key, gap))
+            last_us[key] = t_us
+            source_gap = gap_us.get(key, 0.0)
             k = 0
             for target in by_source.get(key, ()):
                 for t in (target, *target.followers):
-                    if t_us < t.due_us:
-                        continue  # a slower message than its source: at its own cycle time
+                    slower = t.cycle_us > _SLOWER * source_gap
+                    if slower and t_us < t.due_us:
+                        continue  # a message slower than its source: at its own cycle time
                     # due a cycle later, on a clock of its own (no burst after a slow stretch)
                     t.due_us = max(t.due_us + t.cycle_us, t_us - t.cycle_us)
                     yield t_us + round(k * FRAME_GAP_S * 1e6), self._id(t), self._encode(t, m)

@@ -4,9 +4,12 @@ print the code generated for the contract."""
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import sys
+from array import array
+from collections.abc import Sequence
 from typing import Any
 
 from ..candump import ChannelFilter
@@ -58,6 +61,13 @@ def add_parser(sub: Any) -> None:
         action="store_true",
         help="one JSON object instead of tables; in the signal-by-signal view one JSON object per "
         "frame (JSON Lines), enumerated values as numbers",
+    )
+    p.add_argument(
+        "--gaps",
+        action="store_true",
+        help="instead of the frames, each message's gaps between consecutive frames (1st percentile, "
+        "median, 99th percentile, ms): the cycle times a DBC without GenMsgCycleTime needs "
+        "([contract.messages.NAME] cycle_time_s); implies the signal-by-signal view",
     )
     p.set_defaults(func=_decode)
 
@@ -160,7 +170,7 @@ def _track(row: list[float], value: float) -> None:
 
 
 def _decode(args: argparse.Namespace) -> int:
-    if args.dbc is not None or args.signals:
+    if args.dbc is not None or args.signals or args.gaps:
         return _decode_signals(args)
     config = config_from(args)
     try:
@@ -217,13 +227,18 @@ def _decode_signals(args: argparse.Namespace) -> int:
         dbc, args.signals or (), codec, choices=not args.json, period_s=config.loop.period_s
     )
     stats = LogStats()
+    times: dict[str, array[float]] = {}
     try:
         channels = codec.channel_filter(args.channel) if codec is not None else None
         if channels is None and args.channel:
             channels = ChannelFilter(args.channel)
         for t_s, key, data in read_frames(args.log, stats, args.format, channels):
             frame = decoder.decode(t_s, key, data)
-            if frame is not None:
+            if frame is None:
+                continue
+            if args.gaps:
+                times.setdefault(frame.message, array("d")).append(frame.t_s)
+            else:
                 print(_frame_json(frame) if args.json else _frame_line(frame))
     except KeyboardInterrupt:
         print(f"torquecomp dbc: interrupted: {args.log} not decoded to its end", file=sys.stderr)
@@ -241,7 +256,32 @@ def _decode_signals(args: argparse.Namespace) -> int:
     )
     if stats.error:
         print(f"torquecomp dbc: warning: {stats.error}", file=sys.stderr)
+    if args.gaps:
+        gaps = {name: frame_gaps(t) for name, t in sorted(times.items())}
+        print(json.dumps(gaps, allow_nan=False) if args.json else _gaps_table(gaps))
     return 0
+
+
+def frame_gaps(times_s: Sequence[float]) -> dict[str, float | int | None]:
+    """`frames`, and the gaps between consecutive frames of `times_s` (s, in log order) as
+    `p01_ms`, `median_ms`, `p99_ms` (nearest-rank percentiles; None with fewer than two frames)."""
+    gaps = sorted(b - a for a, b in itertools.pairwise(times_s))
+    n = len(gaps)
+
+    def rank(p: float) -> float | None:
+        return None if not n else 1000.0 * gaps[min(n - 1, max(0, math.ceil(p * n) - 1))]
+
+    return {"frames": len(times_s), "p01_ms": rank(0.01), "median_ms": rank(0.5), "p99_ms": rank(0.99)}
+
+
+def _gaps_table(gaps: dict[str, dict[str, float | int | None]]) -> str:
+    lines = ["message           frames   gap p01   median      p99 (ms)"]
+    for name, g in gaps.items():
+        cells = [
+            f"{g[k]:8.2f}" if g[k] is not None else "       -" for k in ("p01_ms", "median_ms", "p99_ms")
+        ]
+        lines.append(f"{name:<16} {g['frames']:>7}  {'  '.join(cells)}")
+    return "\n".join(lines)
 
 
 def _frame_line(frame: DecodedFrame) -> str:
