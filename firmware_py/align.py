@@ -266,13 +266,13 @@ class SampleAligner:
         self.align: AlignFunction = make()
 
     @staticmethod
-    def depth_for(delay_s: float, cycle_s: float, min_gap_s: float = MIN_GAP_S) -> int:
+    def depth_for(delay_s: float, cycle_s: float, cubic: bool = False, min_gap_s: float = MIN_GAP_S) -> int:
         """The samples to keep for an alignment delay of `delay_s` (s): the last two when it is
         no longer than the slowest message's cycle `cycle_s` (s; the default delay), else enough
-        for frames `min_gap_s` (s) apart to reach back beyond it."""
-        if delay_s <= cycle_s + 1e-9:
-            return 2
-        return 2 + math.ceil(delay_s / min_gap_s)
+        for frames `min_gap_s` (s) apart to reach back beyond it; with `cubic`, at least the four
+        its polynomial takes."""
+        depth = 2 if delay_s <= cycle_s + 1e-9 else 2 + math.ceil(delay_s / min_gap_s)
+        return max(depth, 4) if cubic else depth
 
 
 #: The discrete states `StateDelay` holds back, in its ring's order.

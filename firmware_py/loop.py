@@ -165,11 +165,10 @@ class CompensatorLoop:
         slowest = max(cycles, default=0.0)
         delay = align_delay_s if align_delay_s > 0.0 else slowest
         self._align_delay_s = delay
-        depth = SampleAligner.depth_for(delay, slowest)
         self.aligner = SampleAligner(
             delay,
             max_span_s=max(0.1, 3.0 * delay),
-            depth=max(depth, 4) if align_cubic else depth,
+            depth=SampleAligner.depth_for(delay, slowest, align_cubic),
             cubic=align_cubic,
         )
         self.state_delay = StateDelay(StateDelay.steps_for(delay, period_s))
@@ -221,7 +220,8 @@ class CompensatorLoop:
         if cmd_rx is not None and (cmd_rx.accepted, sum(cmd_rx.rejected)) != self._cmd_seen:
             self._command(cmd_rx)
         self.aligner.align(m, t_s, self.aligned)
-        self.state_delay.apply(self.aligned)
+        if self.state_delay.steps:  # only with a delay beyond the default: no call otherwise
+            self.state_delay.apply(self.aligned)
         est.step(
             self.aligned,
             self.period_s,

@@ -59,7 +59,7 @@ class _Signal:
     per_si: float  # DBC physical value per SI unit (1 / (unit factor × scale))
     offset_si: float  # the mapping's SI offset
     lookup: tuple[float, ...] = ()
-    divide_by: str = ""  # `times`: the other quantity the value is divided by
+    of_reference: bool = False  # `times`: sent as a fraction of the reference torque
     constant: float | None = None  # a fixed physical value (the reference torque)
     above: float | None = None  # a threshold: the state decides above or below it
 
@@ -134,7 +134,7 @@ class Recoder:
                 1.0 / (unit_to_si(ref.unit, vehicle) * ref.scale),
                 ref.offset,
                 tuple(ref.lookup),
-                slot(topology, ref.times) if ref.times else "",
+                bool(ref.times),
             )
             if name == "engine_torque_reference_nm":
                 s.quantity, s.constant = "", self._reference_nm
@@ -171,7 +171,7 @@ class Recoder:
                 continue
             primary = max(set(sources), key=lambda k: (sources.count(k), -sources.index(k)))
             by_source.setdefault(primary, []).append(t)
-            if host is not None and host is not t and any(s.divide_by for s in t.signals):
+            if host is not None and host is not t and any(s.of_reference for s in t.signals):
                 t.followers.append(host)
         return by_source
 
@@ -245,7 +245,7 @@ class Recoder:
             if s.lookup:
                 raw[s.name] = s.lookup.index(si) if si in s.lookup else 0
                 continue
-            if s.divide_by:
+            if s.of_reference:
                 si = si / self._reference_nm  # the reference this recoder sends
             physical[s.name] = (si - s.offset_si) * s.per_si
         for name, value in physical.items():
