@@ -81,6 +81,14 @@ def _suffixes(path: Path) -> tuple[str, bool]:
 LOG_FORMATS = ("log", *(suffix[1:] for suffix in PYTHON_CAN_SUFFIXES))
 #: The path that means standard input (a `--format` is then needed).
 STDIN = "-"
+
+
+def is_log_file(path: Path) -> bool:
+    """Whether `path`'s suffix names a format replay reads (`LOG_FORMATS`, gzip or not)."""
+    suffix, _ = _suffixes(path)
+    return bool(suffix) and suffix[1:] in LOG_FORMATS
+
+
 #: Formats python-can cannot read from a stream (a database file, a seekable MF4).
 _FILE_ONLY_FORMATS = ("db", "mf4")
 

@@ -136,11 +136,20 @@ def load_state(path: Path, law: str, c_min: float, c_max: float) -> tuple[SavedS
         state = decode_state(blob)
     except ValueError as exc:
         return None, f"{path}: unusable saved state: {exc}"
-    if state.law != law:
-        return None, f"{path}: saved by law {state.law!r}, running {law!r}"
-    if not c_min <= state.values[0] <= c_max:
-        return None, f"{path}: saved C^ {state.values[0]!r} outside [{c_min}, {c_max}]"
+    why = refusal(state, law, c_min, c_max)
+    if why:
+        return None, f"{path}: {why}"
     return state, ""
+
+
+def refusal(state: SavedState, law: str, c_min: float, c_max: float) -> str:
+    """Why a decoded state cannot start `law` with Ĉ bounds [c_min, c_max] ("" if it can): saved
+    by another law, or its Ĉ outside the bounds."""
+    if state.law != law:
+        return f"saved by law {state.law!r}, running {law!r}"
+    if not c_min <= state.values[0] <= c_max:
+        return f"saved C^ {state.values[0]!r} outside [{c_min}, {c_max}]"
+    return ""
 
 
 def remove_stale_temporaries(path: Path) -> None:

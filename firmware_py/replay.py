@@ -5,7 +5,7 @@ from __future__ import annotations
 import itertools
 import time
 from array import array
-from collections.abc import Generator, Iterator
+from collections.abc import Generator, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -77,6 +77,8 @@ class ReplayResult:
     stats: LogStats
     elapsed_s: float
     schedule_jumps: int
+    #: Ĉ before the first step: the configuration's c0, or the restored state's.
+    c_hat_start: float
 
     def summary(self) -> dict[str, Any]:
         est = self.compensator.estimator
@@ -85,6 +87,7 @@ class ReplayResult:
             "log": self.log,
             "law": est.law.name,
             "c0": self.compensator.config.estimator.c0,
+            "c_hat_start": self.c_hat_start,
             "frames": self.stats.frames,
             "steps": self.compensator.loop.steps,
             "c_hat_final": est.c_hat,
@@ -153,11 +156,16 @@ def run_replay(
     record: bool = False,
     fmt: str | None = None,
     channel: str = "",
+    initial_state: Sequence[float] | None = None,
+    loop_class: type[CompensatorLoop] | None = None,
 ) -> ReplayResult:
     """Replay `log` through a fresh compensator built from `config`.
 
     With `out_dir`, writes `trajectory.csv` and `output.log` (the output frames, candump -L)
-    there; `record` keeps the trajectory in memory without writing it. `fmt`: the log's format
+    there; `record` keeps the trajectory in memory without writing it. `initial_state`: the law's
+    state to start from (`Estimator.export_state()`, as the daemon restores a saved one at its
+    start; TorquecompError if the law refuses it), instead of the configured c0. `loop_class`: the
+    loop to run, when neither `out_dir` nor `record` asks for the recording one. `fmt`: the log's format
     (`logs.LOG_FORMATS`) when its suffix does not say it, or for standard input (`log` "-").
     `channel`: of a multi-bus log, the channel read for every message whose rule names none
     (`MessageRule.channel`; "": any).
@@ -173,9 +181,19 @@ def run_replay(
             raise TorquecompError(f"{out_dir}: cannot write: {exc.strerror or exc}") from None
     try:
         sink = CandumpSink(config.bus.channel, stream)
-        comp = build_compensator(config, sink, loop_class=RecordingLoop if (record or out_dir) else None)
+        comp = build_compensator(
+            config, sink, loop_class=RecordingLoop if (record or out_dir) else loop_class
+        )
         if isinstance(comp.loop, RecordingLoop):
             comp.loop.attach_recorder()
+        if initial_state is not None:
+            try:
+                comp.estimator.import_state(initial_state)
+            except ValueError as exc:
+                raise TorquecompError(
+                    f"the initial state is refused by law {comp.estimator.law.name}: {exc}"
+                ) from None
+        c_hat_start = comp.estimator.c_hat
         stats = LogStats()
         start = time.perf_counter()
         channels = comp.codec.channel_filter(channel)
@@ -191,7 +209,7 @@ def run_replay(
     if stats.error and not stats.frames:
         raise LogFormatError(stats.error)
     stats.check_not_mostly_malformed(log)
-    result = ReplayResult(str(log), comp, stats, elapsed, jumps)
+    result = ReplayResult(str(log), comp, stats, elapsed, jumps, c_hat_start)
     if out_dir is not None and isinstance(comp.loop, RecordingLoop):
         path = out_dir / "trajectory.csv"
         try:

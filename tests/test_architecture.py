@@ -1,8 +1,9 @@
 """The package boundaries: what the gateway imports, no import circles, plug-in subcommands.
 
 docs/architecture.md draws the boundaries these tests hold: firmware_py imports no other
-package of the project; vcan_sim may import firmware_py; torquecomp_tools may import both;
-nothing imports torquecomp_tools except through the `torquecomp.commands` entry points.
+package of the project; vcan_sim and torquecomp_fleet may import firmware_py; torquecomp_tools may
+import all three; nothing imports torquecomp_tools or torquecomp_fleet except through the
+`torquecomp.commands` entry points.
 """
 
 from __future__ import annotations
@@ -31,7 +32,14 @@ MAY_IMPORT = {
     "firmware_py": {"firmware_py", "torquecomp_contract"},
     "torquecomp_contract": {"torquecomp_contract"},
     "vcan_sim": {"vcan_sim", "firmware_py", "torquecomp_contract"},
-    "torquecomp_tools": {"torquecomp_tools", "vcan_sim", "firmware_py", "torquecomp_contract"},
+    "torquecomp_tools": {
+        "torquecomp_tools",
+        "torquecomp_fleet",
+        "vcan_sim",
+        "firmware_py",
+        "torquecomp_contract",
+    },
+    "torquecomp_fleet": {"torquecomp_fleet", "firmware_py", "torquecomp_contract"},
     "tools.vm": {"tools.vm", "vcan_sim", "firmware_py", "torquecomp_contract"},
 }
 
@@ -96,7 +104,8 @@ def test_the_gateway_command_imports_only_firmware() -> None:
     for extra in metadata.metadata("torquecomp").get_all("Provides-Extra") or []:
         optional |= _dist_closure({"torquecomp"}, extra)
     optional -= core
-    forbidden = {"vcan_sim", "torquecomp_tools", "tools", "matplotlib"} | _top_level_modules(optional)
+    forbidden = {"vcan_sim", "torquecomp_tools", "torquecomp_fleet", "tools", "matplotlib"}
+    forbidden |= _top_level_modules(optional)
     assert "firmware_py.commands.run" in imported
     # importlib.import_module (an entry point's load) escapes -X importtime: sys.modules does not
     loaded = _loaded("from firmware_py import cli; cli.build_parser('run')") - _loaded("")
@@ -258,6 +267,7 @@ def test_the_shipped_plugins_are_registered_through_entry_points() -> None:
     assert {p.name: p.target for p in cli.plugins()} == {
         "bench": "torquecomp_tools.bench:add_parser",
         "plot": "torquecomp_tools.plot:add_parser",
+        "fleet": "torquecomp_fleet.cli:add_parser",
     }
 
 

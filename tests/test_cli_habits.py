@@ -150,11 +150,13 @@ def _parsers(parser: argparse.ArgumentParser, name: str) -> list[tuple[str, argp
 def _all_parsers() -> list[tuple[str, argparse.ArgumentParser]]:
     from vcan_sim.attack import build_parser as attack_parser
     from vcan_sim.cli import build_parser as sim_parser
+    from vcan_sim.fleetcli import build_parser as fleet_parser
 
     return (
         _parsers(build_parser(None), "torquecomp")
         + _parsers(sim_parser(), "vcan-sim")
         + _parsers(attack_parser(), "vcan-sim attack")
+        + _parsers(fleet_parser(), "vcan-sim fleet")
     )
 
 

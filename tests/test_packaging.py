@@ -18,6 +18,7 @@ PACKAGE_ROOTS = {
     "firmware_py": "firmware_py",
     "vcan_sim": "vcan_sim",
     "torquecomp_tools": "torquecomp_tools",
+    "torquecomp_fleet": "torquecomp_fleet",
     "dbc": "torquecomp_contract",
 }
 
@@ -124,5 +125,6 @@ def test_the_installed_plugins_are_found_through_their_entry_points(installed: P
     )
     assert result.stdout.split() == [
         "bench=torquecomp_tools.bench:add_parser",
+        "fleet=torquecomp_fleet.cli:add_parser",
         "plot=torquecomp_tools.plot:add_parser",
     ]

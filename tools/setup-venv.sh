@@ -1,6 +1,6 @@
 #!/bin/sh
 # Create (or reuse) the project's virtual environment and install the package with its
-# test and plot extras. Works on a fresh Debian-like machine with Python 3.11: if the
+# test, plot and fleet extras. Works on a fresh Debian-like machine with Python 3.11: if the
 # interpreter lacks venv/ensurepip (Debian's python3 without python3-venv) and we are
 # root with apt, installs python3-venv; otherwise says what to install.
 set -eu
@@ -29,4 +29,4 @@ if [ ! -x "$venv/bin/python" ]; then
     fi
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e '.[test,plot]'
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e '.[test,plot,fleet]'

@@ -1,7 +1,8 @@
 """`vcan-sim`: the driveline simulator playing the ECUs, offline into a log or live on a bus.
 
 `vcan-sim attack ...` (the first word) is the live attacker of `vcan_sim.attack` instead: a second
-sender on a bus; every other command line is the simulator's, as before.
+sender on a bus; `vcan-sim fleet ...` writes a simulated fleet (`vcan_sim.fleetcli`); every other
+command line is the simulator's.
 
 Exit status: 0 done, 2 bad input (one line on stderr, no traceback), 1 a runtime failure (the bus
 cannot be opened, a file cannot be written).
@@ -51,8 +52,13 @@ from vcan_sim.timing import FIXED, TIMINGS
 PROG = "vcan-sim"
 #: The subcommand word of the live attacker (`vcan_sim.attack`).
 ATTACK = "attack"
+#: The subcommand word of the fleet generator (`vcan_sim.fleetcli`).
+FLEET = "fleet"
 
 _EPILOG = """\
+Fleet: vcan-sim fleet --vehicles N --drives M --out DIR [--seed S] writes a simulated fleet for
+torquecomp fleet run (vcan-sim fleet --help).
+
 Live attacker: vcan-sim attack --interface virtual|socketcan [--message ENG_1] [--mode spoof|replay] ...
 joins a bus as a second sender of one message, spoofed or replayed (vcan-sim attack --help).
 
@@ -338,12 +344,17 @@ def _open(stack: ExitStack, path: str | None) -> TextIO | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status. A first word `attack` runs `vcan-sim attack`."""
+    """Run the command line; returns the exit status. A first word `attack` runs `vcan-sim attack`,
+    `fleet` runs `vcan-sim fleet`."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == [ATTACK]:
         from vcan_sim import attack  # only the attacker needs it
 
         return attack.main(argv[1:])
+    if argv[:1] == [FLEET]:
+        from vcan_sim import fleetcli
+
+        return fleetcli.main(argv[1:])
     args = build_parser().parse_args(argv)
     scenario, bus_config, duration = _config(args)
     packers, contract = _packers(args, bus_config.faults)

@@ -8,7 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from ..config import Config
+from ..errors import TorquecompError
 from ..laws import LAWS
+from ..persistence import load_state, save_state
 from ..replay import run_replay
 from ..wiring import with_estimator_overrides
 from . import add_config_option, add_log_arguments, add_log_channel_option, config_from
@@ -39,6 +42,20 @@ def add_parser(sub: Any) -> None:
         help="write trajectory.csv (C^, compensated torque, state per step) and output.log "
         "(the output frames, candump -L) into DIR",
     )
+    p.add_argument(
+        "--state",
+        type=Path,
+        metavar="FILE",
+        help="start from the learned state saved in FILE (the daemon's state file, or --save-state's), "
+        "as the daemon does at its start; a file the law cannot use is an error (without it: c0)",
+    )
+    p.add_argument(
+        "--save-state",
+        type=Path,
+        metavar="FILE",
+        help="save the learned state at the log's end to FILE (atomically, the daemon's format): "
+        "the next drive's --state, as the daemon carries it across ignition cycles",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object with the summary on stdout")
     p.add_argument(
         "--strict",
@@ -51,12 +68,23 @@ def add_parser(sub: Any) -> None:
 
 def _replay(args: argparse.Namespace) -> int:
     config = with_estimator_overrides(config_from(args), args.law, args.c0)
+    initial = None if args.state is None else _restored(config, args.state)
     try:
-        result = run_replay(config, args.log, args.out, fmt=args.format, channel=args.channel)
+        result = run_replay(
+            config, args.log, args.out, fmt=args.format, channel=args.channel, initial_state=initial
+        )
     except KeyboardInterrupt:
         out = f"; {args.out} holds a partial output.log" if args.out else ""
         print(f"torquecomp replay: interrupted: {args.log} not replayed to its end{out}", file=sys.stderr)
         return 130
+    if args.save_state is not None:
+        est = result.compensator.estimator
+        try:
+            save_state(args.save_state, est.law.name, est.export_state())
+        except OSError as exc:
+            raise TorquecompError(
+                f"--save-state {args.save_state}: cannot write: {exc.strerror or exc}"
+            ) from None
     summary = result.summary()
     if args.json:
         json.dump(summary, sys.stdout, allow_nan=False)
@@ -83,3 +111,13 @@ def _replay(args: argparse.Namespace) -> int:
     for line in missing:
         print(f"torquecomp replay: {'error' if args.strict else 'warning'}: {line}", file=sys.stderr)
     return 2 if missing and args.strict else 0
+
+
+def _restored(config: Config, path: Path) -> list[float]:
+    """The state saved at `path` for the configured law, checked as the daemon checks it at its
+    start (`persistence.load_state`); TorquecompError with the reason if it cannot be used."""
+    est = config.estimator
+    state, why = load_state(path, est.law, est.c_min, est.c_max)
+    if state is None:
+        raise TorquecompError(f"--state: {why}")
+    return list(state.values)
