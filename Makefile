@@ -52,6 +52,7 @@ results: setup
 	$(BIN)/torquecomp bench faults --seeds 4 --json results/faults.json
 	$(BIN)/torquecomp bench phases --json results/phases.json
 	$(BIN)/torquecomp bench perf --json results/perf.json
+	$(BIN)/torquecomp bench fleet --json results/fleet.json
 	$(BIN)/torquecomp bench hil --quiet --json results/hil.json
 	$(BIN)/torquecomp bench hil --quiet --flood 0.98 --json results/hil-flood.json
 	$(BIN)/torquecomp bench report

@@ -231,3 +231,43 @@ def test_instruction_counts_of_decoding_and_of_the_whole_replay(tmp_path) -> Non
         counts[mode] = r["instructions_per_frame"]
         assert f"{mode}: " in result.stdout and "instructions per frame" in result.stdout
     assert 1000 < counts["decode"] < 0.9 * counts["replay"]
+
+
+def test_fleet_bench_on_a_small_fleet(tmp_path) -> None:
+    """The named keys, the medians of the repetitions, the runs equal to the sequential one, and the
+    README section (the rates are the bench's to report)."""
+    path = tmp_path / "fleet.json"
+    result = run_cli(
+        "bench", "fleet", "--vehicles", "2", "--drives", "2", "--duration", "20", "--repeat", "2",
+        "--fleet", str(tmp_path / "fleet"), "--json", str(path),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    r = json.loads(path.read_text())
+    for key in (
+        "drives_per_s_1_worker",
+        "drives_per_s_2_workers",
+        "speedup_2_workers",
+        "overhead_s_per_drive",
+        "identical_to_sequential",
+        "vehicle_hours_per_wall_hour_1_worker",
+        "vehicle_hours_per_wall_hour_2_workers",
+    ):
+        assert key in r
+    assert r["drives"] == 4 and r["identical_to_sequential"] is True
+    assert r["vehicle_hours"] == pytest.approx(4 * 20 / 3600, rel=0.01)
+    for workers in ("1", "2"):
+        run = r["runs"][workers]
+        assert len(run["wall_s_all"]) == 2 and run["wall_s"] == statistics.median(run["wall_s_all"])
+        assert r[f"drives_per_s_{workers}_worker{'s' if workers == '2' else ''}"] == pytest.approx(
+            4 / run["wall_s"]
+        )
+    assert r["speedup_2_workers"] == pytest.approx(r["runs"]["1"]["wall_s"] / r["runs"]["2"]["wall_s"])
+    assert r["sequential_wall_s"] == statistics.median(r["sequential_wall_s_all"])
+    assert r["overhead_s_per_drive"] == pytest.approx((r["runs"]["1"]["wall_s"] - r["sequential_wall_s"]) / 4)
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "fleet.json").write_text(path.read_text())
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- results:begin -->\n<!-- results:end -->\n")
+    assert run_cli("bench", "report", "--results", str(results), "--readme", str(readme)).returncode == 0
+    assert "### The fleet replay on Dask" in readme.read_text() and "| 2 workers |" in readme.read_text()

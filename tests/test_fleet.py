@@ -426,6 +426,24 @@ def test_fleet_run_and_report_on_the_command_line(fleet_dir: Path, sequential: P
         assert Path(figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_fleet_run_on_a_running_scheduler(fleet_dir: Path, sequential: Path, tmp_path: Path) -> None:
+    """--scheduler ADDRESS: the cluster's workers, not a LocalCluster of the command's own."""
+    with local_cluster(1) as cluster:
+        fleet = [sys.executable, "-m", "firmware_py.cli", "fleet", "run", str(fleet_dir / "manifest.csv")]
+        proc = subprocess.run(
+            [*fleet, "--out", str(tmp_path / "out"), "--scheduler", cluster.scheduler_address],
+            capture_output=True, text=True, cwd=ROOT, timeout=600,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        address = cluster.scheduler_address
+        both = subprocess.run(
+            [*fleet, "--out", str(tmp_path / "o2"), "--scheduler", address, "--workers", "2"],
+            capture_output=True, text=True, cwd=ROOT, timeout=600,
+        )  # fmt: skip
+    assert _rows(tmp_path / "out") == _rows(sequential)
+    assert both.returncode == 2 and "--workers" in both.stderr
+
+
 def test_a_strongly_ageing_fleet_is_flagged(tmp_path: Path) -> None:
     source = tmp_path / "fleet"
     write_fleet(FleetSpec(2, 3, seed=5, duration_s=60.0, life_hours=300.0, c0_range=(1.05, 1.1),

@@ -130,18 +130,32 @@ def _client(args: argparse.Namespace, stack: Any) -> Any:
     return stack.enter_context(Client(cluster))
 
 
+#: How the fleet's LocalCluster differs from Dask's defaults (docs/fleet.md):
+#: - the nanny starts workers with glibc's MALLOC_TRIM_THRESHOLD_ at 64 KiB, to give memory back
+#:   to the system sooner; a replay, which allocates and frees small objects at every frame, then
+#:   runs about 40 % slower: unset, glibc's own trimming;
+#: - the workers' statistical profiler samples every thread's stack every 10 ms: off.
+WORKER_CONFIG = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    "distributed.worker.profile.enabled": False,
+}
+
+
 def local_cluster(workers: int) -> Any:
-    """A LocalCluster on loopback: `workers` processes of one thread, no dashboard, quiet logs."""
+    """A LocalCluster on loopback: `workers` processes of one thread, no dashboard, only critical
+    log lines (the run reports what failed itself), `WORKER_CONFIG`."""
+    import dask
     from distributed import LocalCluster
 
-    return LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        host="127.0.0.1",
-        dashboard_address=None,
-        silence_logs=logging.ERROR,
-    )
+    with dask.config.set(WORKER_CONFIG):
+        return LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.CRITICAL,
+        )
 
 
 def _run(args: argparse.Namespace) -> int:

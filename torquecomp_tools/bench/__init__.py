@@ -215,6 +215,31 @@ def add_parser(sub: Any) -> None:
     )
     p.set_defaults(func=_faults)
 
+    p = actions.add_parser(
+        "fleet", help="the fleet replay on 1 and 2 Dask workers: drives/s, speed-up, overhead (needs [fleet])"
+    )
+    add_config_option(p, dbc=False)
+    p.add_argument("--json", type=Path, metavar="FILE", help="write the results as JSON")
+    p.add_argument("--vehicles", type=int, default=8, metavar="N", help="vehicles in the fleet (default 8)")
+    p.add_argument("--drives", type=int, default=4, metavar="M", help="drives per vehicle (default 4)")
+    p.add_argument(
+        "--duration", type=float, default=300.0, metavar="S", help="each drive's length, s (default 300)"
+    )
+    p.add_argument(
+        "--fleet",
+        type=Path,
+        metavar="DIR",
+        help="keep the generated fleet in DIR and reuse it from there (default: a temporary folder)",
+    )
+    p.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        metavar="N",
+        help="runs of each kind; the medians are reported (default 3)",
+    )
+    p.set_defaults(func=_fleet)
+
     p = actions.add_parser("report", help="rebuild the README's Results section from the benches' JSON files")
     p.add_argument("--results", type=Path, default=Path("results"), metavar="DIR")
     p.add_argument("--readme", type=Path, default=Path("README.md"), metavar="FILE")
@@ -300,6 +325,26 @@ def _faults(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         raise SystemExit("torquecomp bench faults: --seeds must be at least 1")
     return main(config_from(args), args.json, args.seed, args.seeds, args.cases, args.fd_config)
+
+
+def _fleet(args: argparse.Namespace) -> int:
+    from firmware_py.errors import TorquecompError
+
+    if importlib.util.find_spec("distributed") is None or importlib.util.find_spec("pyarrow") is None:
+        raise TorquecompError(
+            "bench fleet: needs dask[distributed] and pyarrow (pip install 'torquecomp[fleet]')"
+        )
+    if not (1 <= args.vehicles <= 10_000 and 1 <= args.drives <= 10_000):
+        raise TorquecompError("bench fleet: --vehicles and --drives must lie in [1, 10000]")
+    if not (math.isfinite(args.duration) and args.duration >= 10.0):
+        raise TorquecompError("bench fleet: --duration must be at least 10 s")
+    if not 1 <= args.repeat <= 100:
+        raise TorquecompError("bench fleet: --repeat must lie in [1, 100]")
+    from .fleet import main
+
+    return main(
+        config_from(args), args.json, args.vehicles, args.drives, args.duration, args.fleet, args.repeat
+    )
 
 
 def _report(args: argparse.Namespace) -> int:

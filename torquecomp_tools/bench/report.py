@@ -3,7 +3,7 @@
 Reads `accuracy.json` (the tuning set), `accuracy-validation.json` (the validation set),
 `accuracy-road.json` and `accuracy-road-validation.json` (both on the road timing tier),
 `phases.json` (the ideal tier by sampling phase),
-`perf.json`, `hil.json` and `hil-flood.json` from the results folder
+`perf.json`, `fleet.json`, `hil.json` and `hil-flood.json` from the results folder
 (those present), renders their tables with the same functions the benches print with, and
 replaces the text between the README's `<!-- results:begin -->` and `<!-- results:end -->`.
 """
@@ -16,7 +16,7 @@ from typing import Any
 
 from firmware_py.errors import TorquecompError
 
-from . import accuracy, hil, perf, phases
+from . import accuracy, fleet, hil, perf, phases
 
 BEGIN = "<!-- results:begin -->"
 END = "<!-- results:end -->"
@@ -102,6 +102,14 @@ def render(results: Path) -> str:
             f"(`torquecomp bench perf --json {results}/perf.json`; "
             "method in `torquecomp_tools/bench/perf.py`).",
             perf.report(prf),
+        )
+    flt = _load(results / "fleet.json")
+    if flt is not None:
+        parts += _section(
+            "The fleet replay on Dask",
+            f"Measured on {flt['machine']['summary']} (`torquecomp bench fleet --json {results}/fleet.json`; "
+            "method in `torquecomp_tools/bench/fleet.py`, the projection to a cluster in docs/fleet.md).",
+            fleet.report(flt),
         )
     for name in ("hil.json", "hil-flood.json"):
         h = _load(results / name)
