@@ -120,6 +120,27 @@ def test_the_gateway_command_imports_only_firmware() -> None:
     assert tops - allowed - attempted_only == set()
 
 
+def test_the_gateways_install_needs_no_fleet_dependency() -> None:
+    """Dask and pyarrow come with the `fleet` extra only: `pip install torquecomp` has neither."""
+    core = _dist_closure({"torquecomp"})
+    fleet = _dist_closure({"torquecomp"}, "fleet") - core
+    assert {"dask", "pyarrow"} <= fleet  # (the closure does not follow dask's own [distributed] extra)
+    assert {"dask", "distributed", "pyarrow"} & core == set()
+
+
+def test_fleet_without_its_extra_is_unavailable_with_the_reason(monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib.util
+
+    from torquecomp_fleet import cli as fleet_cli
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "distributed" else real(name, *a)
+    )
+    with pytest.raises(CommandUnavailable, match=r"dask\[distributed\].*torquecomp\[fleet\]"):
+        fleet_cli.add_parser(None)
+
+
 def _loaded(code: str) -> set[str]:
     """`sys.modules` after running `code` in a fresh interpreter."""
     proc = subprocess.run(
