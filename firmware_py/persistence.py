@@ -89,11 +89,18 @@ def decode_state(blob: bytes) -> SavedState:
 
 def save_state(path: Path, law: str, values: Sequence[float]) -> None:
     """Write the state atomically (temporary file, fsync, rename, fsync of the directory)."""
-    blob = encode_state(law, values)
+    write_atomically(path, encode_state(law, values))
+
+
+def write_atomically(path: Path, blob: bytes, mode: int = 0o600) -> None:
+    """Write `blob` to `path` so that a reader, and a kill at any moment, sees the old file or the new
+    one, never part of one: a temporary file beside it (`.NAME.tmpPID`, created with `mode`, never
+    through a symlink), fsync, rename over `path`, fsync of the directory. OSError as raised; the
+    temporary file is removed then."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{_TMP_PREFIX.format(path.name)}{os.getpid()}")
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, mode)
         try:
             view = memoryview(blob)
             while view:

@@ -115,3 +115,37 @@ def test_a_state_with_a_valid_checksum_but_absurd_internals_is_refused_and_kept(
     assert fresh.c_hat == cfg.estimator.c0 and fresh.state.name == "INIT"
     assert not path.exists() and (tmp_path / ("state.bin" + REJECTED_SUFFIX)).exists()
     assert why in caplog.text
+
+
+def test_replay_starts_from_a_saved_state_and_saves_the_next(tmp_path, capsys) -> None:
+    """`replay --state FILE --save-state FILE`: one ignition cycle of the daemon's persistence."""
+    import json
+
+    from firmware_py import cli
+
+    log = tmp_path / "paper.log"
+    from vcan_sim.cli import main as sim
+
+    assert sim(["--scenario", "paper", "--c-true", "0.8", "--duration", "30", "--log", str(log)]) == 0
+    first, second = tmp_path / "1.state", tmp_path / "2.state"
+    capsys.readouterr()
+    assert cli.main(["replay", str(log), "--save-state", str(first), "--json"]) == 0
+    one = json.loads(capsys.readouterr().out)
+    saved = decode_state(first.read_bytes())
+    assert saved.law == one["law"] and saved.values[0] == one["c_hat_final"] != one["c_hat_start"]
+    assert cli.main(["replay", str(log), "--state", str(first), "--save-state", str(second), "--json"]) == 0
+    two = json.loads(capsys.readouterr().out)
+    assert two["c_hat_start"] == one["c_hat_final"]
+    assert two["adapt_periods"] > one["adapt_periods"]  # the law's count carried on
+    # a state the law cannot use is an error, not a silent c0
+    (tmp_path / "bad.state").write_bytes(b"TQCS")
+    other = tmp_path / "other.state"
+    save_state(other, "paper", [1.0, 0.0])
+    for bad, says in (
+        (tmp_path / "bad.state", "truncated"),
+        (other, "saved by law 'paper'"),
+        (tmp_path / "no", "no saved"),
+    ):
+        assert cli.main(["replay", str(log), "--state", str(bad)]) == 2
+        err = capsys.readouterr().err
+        assert says in err and len(err.strip().splitlines()) == 1

@@ -102,7 +102,7 @@ def locked(out: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def prepare(out: Path, source: str, resume: bool) -> None:
+def prepare(out: Path, resume: bool) -> None:
     """Check that `out` may take this run: empty or absent, or (`resume`) a fleet run's folder."""
     meta = out / "fleet.json"
     if meta.exists():
@@ -130,7 +130,7 @@ def run_fleet(
     start = time.perf_counter()
     summary = RunSummary(vehicles=len(jobs), drives=sum(len(j.tasks) for j in jobs))
     with locked(out):
-        prepare(out, source, resume)
+        prepare(out, resume)
         todo = [
             j
             for j in jobs

@@ -9,7 +9,7 @@ Folder `--out DIR` of `torquecomp fleet run`:
   as soon as its last drive is replayed. A part holds its vehicle's signature in its metadata: a
   run with `--resume` skips the vehicles whose part carries the signature they have now.
 
-Every file is written beside its place and renamed into it after an fsync (`write_atomic`); a
+Every file is written beside its place and renamed into it after an fsync (`write_table`); a
 vehicle's periods part is written before its drives part, whose presence marks the vehicle done.
 The two tables are rebuilt from the parts at the end of every run, so rows are never duplicated.
 
@@ -21,7 +21,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
-import os
 import re
 from collections.abc import Iterable
 from pathlib import Path
@@ -31,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from firmware_py.layout import REJECTION_REASONS
+from firmware_py.persistence import write_atomically
 
 from .drive import FAULT_COUNTERS
 
@@ -112,39 +112,17 @@ def to_table(rows: Iterable[dict[str, Any]], schema: pa.Schema) -> pa.Table:
     return pa.Table.from_arrays(arrays, schema=schema)
 
 
-def write_atomic(path: Path, write: Any) -> None:
-    """Call `write(tmp_path)` for a file beside `path`, fsync it, rename it over `path`, fsync the
-    folder: a reader sees the old file or the new one, never part of one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        write(tmp)
-        fd = os.open(tmp, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
 def write_table(path: Path, table: pa.Table) -> None:
-    """`table` as Parquet at `path`, atomically."""
-    write_atomic(path, lambda tmp: pq.write_table(table, tmp))
+    """`table` as Parquet at `path`, atomically (`persistence.write_atomically`)."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    write_atomically(path, sink.getvalue().to_pybytes(), 0o644)
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """`data` as indented JSON at `path`, atomically."""
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
-    write_atomic(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    write_atomically(path, text.encode("utf-8"), 0o644)
 
 
 def part_key(vehicle_id: str) -> str:
@@ -198,7 +176,7 @@ def combine(out: Path, vehicle_ids: Iterable[str]) -> tuple[pa.Table, pa.Table]:
 
 
 def remove_temporaries(out: Path) -> None:
-    """Remove what killed writes left (`.NAME.tmpPID` files) under `out`."""
+    """Remove what killed writes left (`.NAME.tmpPID` files) under `out` (the run holds its lock)."""
     for folder in (out, out / "parts" / DRIVES, out / "parts" / PERIODS):
         with contextlib.suppress(OSError):
             for stale in folder.iterdir():
