@@ -19,6 +19,11 @@ from .progress import Progress
 from .states import EstReason, EstState, TrustFault
 from .wiring import Compensator, build_compensator
 
+
+class StateRefused(TorquecompError):
+    """The initial state given to `run_replay` is one the law refuses (its bounds, its length)."""
+
+
 #: Columns of trajectory.csv, in order (SI units; state and reason as DBC codes).
 TRAJECTORY_COLUMNS = (
     "t_s", "c_hat", "compensated_torque_nm", "nominal_torque_nm", "state", "reason", "excitation",
@@ -158,14 +163,16 @@ def run_replay(
     channel: str = "",
     initial_state: Sequence[float] | None = None,
     loop_class: type[CompensatorLoop] | None = None,
+    progress: bool = True,
 ) -> ReplayResult:
     """Replay `log` through a fresh compensator built from `config`.
 
     With `out_dir`, writes `trajectory.csv` and `output.log` (the output frames, candump -L)
     there; `record` keeps the trajectory in memory without writing it. `initial_state`: the law's
     state to start from (`Estimator.export_state()`, as the daemon restores a saved one at its
-    start; TorquecompError if the law refuses it), instead of the configured c0. `loop_class`: the
-    loop to run, when neither `out_dir` nor `record` asks for the recording one. `fmt`: the log's format
+    start; `StateRefused` if the law refuses it), instead of the configured c0. `loop_class`: the
+    loop to run, when neither `out_dir` nor `record` asks for the recording one. `progress`: False
+    keeps a long log's progress bar off the terminal (a worker's). `fmt`: the log's format
     (`logs.LOG_FORMATS`) when its suffix does not say it, or for standard input (`log` "-").
     `channel`: of a multi-bus log, the channel read for every message whose rule names none
     (`MessageRule.channel`; "": any).
@@ -190,14 +197,14 @@ def run_replay(
             try:
                 comp.estimator.import_state(initial_state)
             except ValueError as exc:
-                raise TorquecompError(
+                raise StateRefused(
                     f"the initial state is refused by law {comp.estimator.law.name}: {exc}"
                 ) from None
         c_hat_start = comp.estimator.c_hat
         stats = LogStats()
         start = time.perf_counter()
         channels = comp.codec.channel_filter(channel)
-        blocks = _with_progress(read_frame_blocks(log, stats, fmt, channels), stats)
+        blocks = _with_progress(read_frame_blocks(log, stats, fmt, channels), stats, progress)
         try:
             jumps = replay_frames(comp.loop, itertools.chain.from_iterable(blocks))
         finally:
@@ -223,16 +230,19 @@ def run_replay(
 PROGRESS_AFTER_FRAMES = 50_000
 
 
-def _with_progress(blocks: Iterator[list[Frame]], stats: LogStats) -> Generator[list[Frame], None, None]:
+def _with_progress(
+    blocks: Iterator[list[Frame]], stats: LogStats, enabled: bool = True
+) -> Generator[list[Frame], None, None]:
     """The blocks of frames, with a progress bar on a terminal once the log has shown itself long
-    enough to need one (more than `PROGRESS_AFTER_FRAMES`); updated once per block."""
+    enough to need one (more than `PROGRESS_AFTER_FRAMES`; never if not `enabled`); updated once
+    per block."""
     progress: Progress | None = None
     seen = 0
     try:
         for block in blocks:
             yield block
             seen += len(block)
-            if progress is None and seen > PROGRESS_AFTER_FRAMES and stats.size_bytes:
+            if enabled and progress is None and seen > PROGRESS_AFTER_FRAMES and stats.size_bytes:
                 progress = Progress(stats.size_bytes, "replay")
             if progress is not None:
                 progress.update(stats.read_bytes)

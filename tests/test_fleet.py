@@ -185,6 +185,16 @@ def test_a_bad_manifest_is_a_clear_error(tmp_path: Path, text: str, says: str) -
         load_source(tmp_path / "m.csv")
 
 
+def test_a_parquet_manifests_timestamps_are_read_to_the_nanosecond(tmp_path: Path) -> None:
+    table = pa.table({"vehicle_id": ["a", "a"], "path": ["x.log", "y.log"],
+                      "start": pa.array([1_767_225_600_123_456_789, 1_767_225_000_000_000_000],
+                                        pa.timestamp("ns", tz="UTC"))})  # fmt: skip
+    pq.write_table(table, tmp_path / "m.parquet")
+    [vehicle] = load_source(tmp_path / "m.parquet")
+    assert [Path(d.path).name for d in vehicle.drives] == ["y.log", "x.log"]
+    assert vehicle.drives[1].start_s == pytest.approx(1_767_225_600.123456789)
+
+
 def test_starts_are_read_as_iso_8601_or_seconds() -> None:
     assert parse_start("2026-01-01T00:00:00Z") == 1_767_225_600.0
     assert parse_start("2026-01-01 00:00:00") == 1_767_225_600.0  # naive: UTC
@@ -478,6 +488,63 @@ def test_report_of_an_unfinished_run_says_so(tmp_path: Path) -> None:
 
     with pytest.raises(TorquecompError, match="--resume"):
         build_report(tmp_path, 0.02)
+
+
+def test_a_refused_carried_state_starts_the_drive_from_c0_as_the_daemon_does(fleet_dir: Path) -> None:
+    from firmware_py.persistence import encode_state
+    from torquecomp_fleet.drive import Carried
+
+    config = load_config(default_config_path())
+    task = DriveTask("V", 1, str(fleet_dir / "V0001/drive-001.log.gz"), None, 5.0, config)
+    fresh = replay_drive(task, None)
+    for state, says in ((encode_state("paper", [1.2, 3.0]), "saved by law 'paper'"), (b"junk", "unusable")):
+        outcome = replay_drive(task, Carried(state, 1.0))
+        assert outcome.row["status"] == "ok" and says in outcome.row["state_restart"]
+        assert outcome.row["c_hat_start"] == config.estimator.c0
+        assert outcome.row | {"state_restart": None, "elapsed_s": 0} == fresh.row | {"elapsed_s": 0}
+
+
+def test_engine_hours_count_running_time_in_a_folder_tree(fleet_dir: Path, tmp_path: Path) -> None:
+    """Without a manifest's hours, each drive starts at the running time of the earlier ones, and its
+    periods' hours lie within its own running time."""
+    out = tmp_path / "out"
+    run_fleet(_jobs(fleet_dir), out, "test", client=None, progress=False)
+    drives = {(r["vehicle_id"], r["drive"]): r for r in _rows(out)}
+    for (vid, k), row in drives.items():
+        before = sum(d["duration_s"] for (v, j), d in drives.items() if v == vid and j < k)
+        assert row["engine_hours_start"] == pytest.approx(before / 3600.0)
+    for period in _rows(out, "periods.parquet"):
+        row = drives[(period["vehicle_id"], period["drive"])]
+        assert row["engine_hours_start"] < period["engine_hours"]
+        assert period["engine_hours"] <= row["engine_hours_start"] + row["duration_s"] / 3600.0
+
+
+def test_a_resumed_run_never_leaves_an_earlier_runs_tables(
+    fleet_dir: Path, sequential: Path, tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    shutil.copytree(sequential, out)
+    jobs = _jobs(fleet_dir / "manifest.csv")
+    assert build_report(out, 0.02).vehicles  # a finished run reports
+
+    def stop(vehicle_id: str) -> None:
+        raise _Stop(vehicle_id)
+
+    changed = [Job(j.vehicle, j.tasks, "changed") for j in jobs]
+    with pytest.raises(_Stop):
+        run_fleet(changed, out, "test", client=None, resume=True, on_vehicle=stop, progress=False)
+    assert not (out / "drives.parquet").exists() and not (out / "periods.parquet").exists()
+    from firmware_py.errors import TorquecompError
+
+    with pytest.raises(TorquecompError, match="not a finished fleet run"):
+        build_report(out, 0.02)
+    # the first vehicle's parts now carry the new signature; a periods part of another run is not taken
+    first = jobs[0].vehicle.vehicle_id
+    assert tables.part_signature(out, first) == "changed"
+    periods = pq.read_table(tables.part_path(out, tables.PERIODS, first))
+    pq.write_table(periods.replace_schema_metadata({tables.SIGNATURE_KEY: b"other"}),
+                   tables.part_path(out, tables.PERIODS, first))  # fmt: skip
+    assert tables.part_signature(out, first) is None
 
 
 def test_a_drive_replayed_alone_never_raises_for_its_data(tmp_path: Path) -> None:

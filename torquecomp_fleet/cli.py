@@ -99,14 +99,18 @@ def add_parser(sub: Any) -> None:
 
 def _configs(args: argparse.Namespace, wanted: set[str | None]) -> dict[str | None, tuple[Config, str]]:
     """Every configuration the vehicles name (None: --config, or the shipped one), loaded and checked
-    here, with the digest of its files."""
+    here, with the digest of its files (the TOML, its DBC, its SecOC key file if it names one: a key
+    that cannot be read is an error here, not on every worker)."""
     from .sources import config_digest
 
     configs: dict[str | None, tuple[Config, str]] = {}
     for name in sorted(wanted, key=lambda n: n or ""):
         path = Path(name) if name is not None else Path(args.config) if args.config else default_config_path()
         config = load_config(path)
-        configs[name] = (config, config_digest([path, config.contract.dbc]))
+        files = [path, config.contract.dbc]
+        if config.contract.auth is not None and config.contract.auth.key_file:
+            files.append(Path(config.contract.auth.key_file))  # the SecOC key decides what is accepted
+        configs[name] = (config, config_digest(files))
     return configs
 
 

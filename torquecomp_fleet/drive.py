@@ -9,7 +9,10 @@ gives for that drive with the carried state.
 A drive fails, with its reason in the row, when its log cannot be read (missing, unreadable, not
 its format, over half its lines malformed), is corrupt (a read error part-way: a truncated gzip, a
 bad block), or holds no frame the mapping reads (another vehicle's or bus's log). A failed drive
-changes nothing: the next one starts from the state the last good drive left.
+changes nothing: the next one starts from the state the last good drive left. A carried state the
+law refuses (another law after a configuration change, values out of its bounds) is dropped as
+the daemon drops a refused state file: the drive starts from c0, and its row says why in
+`state_restart`.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from firmware_py.config import Config
 from firmware_py.errors import TorquecompError
 from firmware_py.loop import CompensatorLoop
 from firmware_py.persistence import decode_state, encode_state, refusal
-from firmware_py.replay import ReplayResult, run_replay
+from firmware_py.replay import ReplayResult, StateRefused, run_replay
 
 #: Status of a drive replayed to its end, and of one that failed (its reason in `failure`).
 OK = "ok"
@@ -62,12 +65,14 @@ class Carried:
 @dataclass(frozen=True, slots=True)
 class PeriodEnd:
     """The end of one adaptation period: its number in the vehicle's life (the law's count), the
-    loop times of its first and last update, s, and Ĉ, its standard uncertainty (NaN: the law has
-    none) and the law's convergence at the last update."""
+    loop times of its first and last update, s, the loop's steps run by its last update (the
+    running time the engine hours count), and Ĉ, its standard uncertainty (NaN: the law has none)
+    and the law's convergence at the last update."""
 
     period: int
     t_first_s: float
     t_last_s: float
+    steps: int
     c_hat: float
     c_sigma: float
     converged: bool
@@ -94,7 +99,7 @@ class PeriodLoop(CompensatorLoop):
         self.last_step_s = math.nan
         self._open = -1
         self._open_first_s = 0.0
-        self._last: tuple[float, float, float, bool] = (0.0, 0.0, 0.0, False)
+        self._last: tuple[float, int, float, float, bool] = (0.0, 0, 0.0, 0.0, False)
 
     def step(self, t_s: float) -> None:
         super().step(t_s)
@@ -109,19 +114,21 @@ class PeriodLoop(CompensatorLoop):
                 self._open = est.adapt_periods
                 self._open_first_s = t_s
             sigma = getattr(law, "uncertainty", math.nan)
-            self._last = (t_s, est.c_hat, sigma if math.isfinite(sigma) else math.nan, law.converged)
+            finite = sigma if math.isfinite(sigma) else math.nan
+            self._last = (t_s, self.steps, est.c_hat, finite, law.converged)
 
     def close_period(self) -> None:
         """Note the open period's end (at the replay's end, or when the next opens)."""
         if self._open < 0:
             return
-        t_last, c_hat, sigma, converged = self._last
-        self.ends.append(PeriodEnd(self._open, self._open_first_s, t_last, c_hat, sigma, converged))
+        t_last, steps, c_hat, sigma, converged = self._last
+        self.ends.append(PeriodEnd(self._open, self._open_first_s, t_last, steps, c_hat, sigma, converged))
         self._open = -1
 
 
 def _state_values(task: DriveTask, state: bytes | None) -> tuple[Sequence[float] | None, str]:
-    """The carried state's values for the configured law (None: c0), or a reason it cannot be used."""
+    """The carried state's values for the configured law, or (None, why it cannot be used): the
+    drive then starts from c0. (None, "") without a state."""
     if state is None:
         return None, ""
     est = task.config.estimator
@@ -138,11 +145,15 @@ def replay_drive(task: DriveTask, previous: Carried | DriveOutcome | None) -> Dr
     c0). Never raises for the drive's data: a failure is a row with status "failed"."""
     carried = previous.carried if isinstance(previous, DriveOutcome) else previous or Carried()
     hours = task.engine_hours if task.engine_hours is not None else carried.engine_hours
-    values, why = _state_values(task, carried.state)
-    if why:  # the chain's own bytes: only a bug or a changed configuration gets here
-        return _failed(task, carried, hours, why)
+    values, restart = _state_values(task, carried.state)
     try:
-        result = run_replay(task.config, task.path, initial_state=values, loop_class=PeriodLoop)
+        try:
+            result = run_replay(
+                task.config, task.path, initial_state=values, loop_class=PeriodLoop, progress=False
+            )
+        except StateRefused as exc:  # the law's own checks, beyond the file's: from c0, as the daemon
+            restart = str(exc)
+            result = run_replay(task.config, task.path, loop_class=PeriodLoop, progress=False)
     except TorquecompError as exc:
         return _failed(task, carried, hours, f"unreadable: {exc}")
     except Exception as exc:  # a fleet's run outlives one drive's surprise; the row names it
@@ -150,10 +161,11 @@ def replay_drive(task: DriveTask, previous: Carried | DriveOutcome | None) -> Dr
     if result.stats.error:
         return _failed(task, carried, hours, f"corrupt: {result.stats.error}", result)
     if not result.mapped_frames():
-        return _failed(
-            task, carried, hours, "no frame the mapping reads: " + "; ".join(result.missing_data()), result
-        )
-    return _outcome(task, hours, result)
+        why = "; ".join(result.missing_data())
+        return _failed(task, carried, hours, f"no frame the mapping reads: {why}", result)
+    outcome = _outcome(task, hours, result)
+    outcome.row["state_restart"] = restart or None
+    return outcome
 
 
 def _times(task: DriveTask, loop: PeriodLoop) -> tuple[float | None, float | None, float]:
@@ -185,7 +197,7 @@ def _outcome(task: DriveTask, hours: float, result: ReplayResult) -> DriveOutcom
             "period": p.period,
             "start": None if start is None else start + (p.t_first_s - first_frame_s),
             "end": None if start is None else start + (p.t_last_s - first_frame_s),
-            "engine_hours": hours + (p.t_last_s - first_frame_s) / 3600.0,
+            "engine_hours": hours + p.steps * loop.period_s / 3600.0,
             "c_hat": p.c_hat,
             "c_sigma": None if math.isnan(p.c_sigma) else p.c_sigma,
             "converged": p.converged,
@@ -246,7 +258,6 @@ def _failed(
     """A failed drive's row: the state it was given passes on unchanged (Ĉ at its start and end the
     carried one); what the replay read, when it ran, is counted."""
     row = _row(task, hours, FAILED, why)
-    c_hat = math.nan
     values, _ = _state_values(task, carried.state)
     c_hat = values[0] if values is not None else task.config.estimator.c0
     row.update(

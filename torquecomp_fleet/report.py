@@ -1,16 +1,18 @@
 """`torquecomp fleet report DIR`: each engine's drift, the fleet's distribution of Ĉ, the figures.
 
-A vehicle's drift rate is the weighted least-squares slope of its Ĉ against engine hours, per
-100 h, over one point per drive that adapted: Ĉ at the end of the drive's last adaptation period,
-at that period's engine hours, weighted by 1/σ² with σ the law's standard uncertainty of Ĉ there
-(equal weights for a law without one). One point per drive, because Ĉ carries from drive to drive
-and a drive's periods share its data: the last is the drive's best estimate. A vehicle with fewer
-than `MIN_POINTS` such drives, or spread over less than `MIN_SPAN_H`, has no rate. It is flagged
-when |rate| exceeds the threshold (default `DEFAULT_THRESHOLD_PER_100H`).
+A vehicle's drift rate is the weighted least-squares slope of its Ĉ against engine hours, per 100 h,
+over one point per drive that adapted: Ĉ at the end of the drive's last adaptation period, at that
+period's engine hours, weighted by 1/σ² with σ the law's standard uncertainty of Ĉ there (equal
+weights for a law without one; a point whose σ is not finite weighs nothing). One point per drive,
+because Ĉ carries from drive to drive and a drive's periods share its data: the last is the drive's
+best estimate. A vehicle with fewer than `MIN_POINTS` such drives, or spread over less than
+`MIN_SPAN_H`, has no rate. It is flagged when |rate| exceeds the threshold (default
+`DEFAULT_THRESHOLD_PER_100H`).
 """
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -56,8 +58,8 @@ class FleetReport:
     vehicles: dict[str, VehicleDrift]
     #: vehicle -> (engine hours h, Ĉ, converged, start s since 1970 or NaN) of every period end
     periods: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
-    #: vehicle -> (engine hours h, Ĉ) of the drive points the rate is fitted to
-    points: dict[str, tuple[np.ndarray, np.ndarray]]
+    #: vehicle -> (engine hours h, Ĉ, σ) of the drive points the rate is fitted to
+    points: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
 
     def flagged(self) -> list[VehicleDrift]:
         """The flagged vehicles, the fastest-moving first."""
@@ -88,20 +90,27 @@ def _quantiles(values: list[float]) -> dict[str, float] | None:
     return dict(zip(("min", "p5", "median", "p95", "max"), (float(x) for x in q), strict=True))
 
 
+def drift_weights(sigma: np.ndarray | None, n: int) -> np.ndarray:
+    """Weights 1/σ², normalised: equal where no point has a σ (a law without one); where some do, a
+    point without one (the law had no finite uncertainty: no information yet) weighs nothing."""
+    if sigma is None or not np.any(np.isfinite(sigma) & (sigma > 0.0)):
+        return np.full(n, 1.0 / n)
+    good = np.isfinite(sigma) & (sigma > 0.0)
+    w = np.where(good, 1.0 / np.where(good, sigma, 1.0) ** 2, 0.0)
+    return np.asarray(w / w.sum())
+
+
 def drift_rate(
     hours: np.ndarray, c_hat: np.ndarray, sigma: np.ndarray | None = None
 ) -> tuple[float | None, float | None]:
     """Weighted least-squares slope of `c_hat` against `hours` (h), per 100 h, and its standard
-    error (from the residuals); weights 1/`sigma`² (None, or a NaN among them: equal weights).
-    (None, None) for fewer than `MIN_POINTS` points or a spread below `MIN_SPAN_H`."""
-    n = len(hours)
-    if n < MIN_POINTS or float(np.ptp(hours)) < MIN_SPAN_H:
+    error (from the residuals); weights `drift_weights(sigma)`. (None, None) for fewer than
+    `MIN_POINTS` weighted points or a spread below `MIN_SPAN_H`."""
+    w = drift_weights(sigma, len(hours))
+    used = w > 0.0
+    n = int(used.sum())
+    if n < MIN_POINTS or float(np.ptp(hours[used])) < MIN_SPAN_H:
         return None, None
-    if sigma is None or not np.all(np.isfinite(sigma) & (sigma > 0.0)):
-        w = np.ones(n)
-    else:
-        w = 1.0 / (sigma * sigma)
-    w = w / w.sum()
     x = hours - float(w @ hours)
     y = c_hat - float(w @ c_hat)
     sxx = float(w @ (x * x))
@@ -115,10 +124,15 @@ def build_report(out: Path, threshold_per_100h: float) -> FleetReport:
     """The report of the fleet run in `out` (TorquecompError if its tables are not there)."""
     paths = [out / "drives.parquet", out / "periods.parquet"]
     missing = [p.name for p in paths if not p.exists()]
-    if missing:
+    try:
+        complete = json.loads((out / "fleet.json").read_text(encoding="utf-8")).get("complete") is True
+    except (OSError, ValueError, AttributeError):
+        complete = False
+    if missing or not complete:
+        what = f"no {', '.join(missing)}" if missing else "fleet.json does not say complete"
         raise TorquecompError(
-            f"{out}: no {', '.join(missing)}: not a finished fleet run (torquecomp fleet run ... --out {out}"
-            + (", --resume to finish it)" if (out / "fleet.json").exists() else ")")
+            f"{out}: {what}: not a finished fleet run (torquecomp fleet run ... --out {out}"
+            + (" --resume finishes it)" if (out / "fleet.json").exists() else ")")
         )
     try:
         drives = pq.read_table(paths[0], columns=["vehicle_id", "status"]).to_pydict()
@@ -149,7 +163,8 @@ def build_report(out: Path, threshold_per_100h: float) -> FleetReport:
         pts = [last_of_drive[d] for d in sorted(last_of_drive)]
         h = np.array([p[0] for p in pts], dtype=float)
         c = np.array([p[1] for p in pts], dtype=float)
-        rate, se = drift_rate(h, c, np.array([p[2] for p in pts], dtype=float))
+        sd = np.array([p[2] for p in pts], dtype=float)
+        rate, se = drift_rate(h, c, sd)
         all_h = np.array([r[1] for r in rows], dtype=float)
         total, failed = counts.get(vid, [0, 0])
         report.vehicles[vid] = VehicleDrift(
@@ -163,7 +178,7 @@ def build_report(out: Path, threshold_per_100h: float) -> FleetReport:
             np.array([r[3] for r in rows], dtype=bool),
             np.array([r[4] for r in rows], dtype=float),
         )
-        report.points[vid] = (h, c)
+        report.points[vid] = (h, c, sd)
     return report
 
 
@@ -258,13 +273,13 @@ def _panel(ax: Any, report: FleetReport, vid: str, small: bool = False) -> None:
     hours, c_hat, converged, _ = report.periods[vid]
     ax.plot(hours[~converged], c_hat[~converged], "o", mfc="none", color="tab:gray", ms=3, label="period end")
     ax.plot(hours[converged], c_hat[converged], "o", color="tab:blue", ms=3, label="converged")
-    h, c = report.points[vid]
+    h, c, sd = report.points[vid]
     v = report.vehicles[vid]
     if v.rate_per_100h is not None and len(h):
+        w = drift_weights(sd, len(h))  # the fitted line runs through the weighted means
         x = np.array([h.min(), h.max()])
-        ax.plot(
-            x, c.mean() + v.rate_per_100h / 100.0 * (x - h.mean()), "-", color="tab:red" if v.flagged else "k"
-        )
+        line = float(w @ c) + v.rate_per_100h / 100.0 * (x - float(w @ h))
+        ax.plot(x, line, "-", color="tab:red" if v.flagged else "k")
     rate = f"{v.rate_per_100h:+.3f}/100 h" if v.rate_per_100h is not None else "no rate"
     ax.set_title(f"{vid}: {rate}", fontsize=8 if small else 10, color="tab:red" if v.flagged else "k")
     ax.tick_params(labelsize=7 if small else 9)

@@ -1,16 +1,18 @@
-"""The fleet run: each vehicle's drives a chain of Dask tasks, vehicles in parallel, parts as they finish.
+"""The fleet run: each vehicle's drives a chain of Dask tasks, vehicles in parallel, parts as they
+finish.
 
 Each drive is one task (`drive.replay_drive`) that takes the previous drive's outcome as its input:
 Dask runs a vehicle's drives in order and its vehicles side by side. At most `in_flight` vehicles
 are submitted at a time (`IN_FLIGHT_PER_THREAD` per worker thread), so that a fleet of thousands
-holds a bounded number of tasks on the scheduler. The client gathers each outcome; when a vehicle's
-last drive is in, its parts are written (`tables.write_parts`) and the next vehicle is submitted.
+holds a bounded number of tasks on the scheduler (the count follows the workers that join or leave).
+The client gathers each outcome; when a vehicle's last drive is in, its parts are written
+(`tables.write_parts`) and the next vehicle is submitted.
 
 A worker that dies (SIGKILL, out of memory) costs a retry: the scheduler runs its tasks again
-elsewhere, and since a drive's outcome depends only on its inputs, the output is the same. A
-vehicle whose tasks fail beyond the scheduler's allowed failures (`distributed.scheduler.
-allowed-failures`) is reported unfinished; `--resume` runs it again. `client=None` runs the same
-chains in this process, one drive after the other (the bench's sequential reference).
+elsewhere, and since a drive's outcome depends only on its inputs, the output is the same. A vehicle
+whose tasks fail beyond the scheduler's allowed failures (`distributed.scheduler.allowed-failures`)
+is reported unfinished; `--resume` runs it again. `client=None` runs the same chains in this
+process, one drive after the other (the bench's sequential reference).
 """
 
 from __future__ import annotations
@@ -103,7 +105,8 @@ def locked(out: Path) -> Iterator[None]:
 
 
 def prepare(out: Path, resume: bool) -> None:
-    """Check that `out` may take this run: empty or absent, or (`resume`) a fleet run's folder."""
+    """Check that `out` may take this run: empty or absent, or (`resume`) a fleet run's folder; the
+    tables of an earlier run are removed (this run rebuilds them once every vehicle is done)."""
     meta = out / "fleet.json"
     if meta.exists():
         if not resume:
@@ -113,6 +116,8 @@ def prepare(out: Path, resume: bool) -> None:
     elif out.exists() and any(p.name != ".lock" for p in out.iterdir()):
         raise FleetError(f"{out}: not empty and not a fleet run's folder")
     tables.remove_temporaries(out)
+    for name in ("drives.parquet", "periods.parquet"):
+        (out / name).unlink(missing_ok=True)
 
 
 def run_fleet(
@@ -185,8 +190,10 @@ def _run_on(
 ) -> dict[str, str]:
     from distributed import as_completed
 
-    threads = sum(client.nthreads().values()) or 1
-    in_flight = max(2, IN_FLIGHT_PER_THREAD * threads)
+    def in_flight() -> int:
+        """Vehicles to have submitted: per worker thread of the cluster now (workers may join late)."""
+        return max(2, IN_FLIGHT_PER_THREAD * sum(client.nthreads().values()))
+
     waiting = iter(jobs)
     results: dict[str, list[DriveOutcome | None]] = {}
     by_vehicle: dict[str, Job] = {}
@@ -205,9 +212,14 @@ def _run_on(
             where[previous.key] = (vid, task.index)
             pending.add(previous)
 
-    for job in (next(waiting, None) for _ in range(in_flight)):
-        if job is not None:
+    def top_up() -> None:
+        while len(results) < in_flight():
+            job = next(waiting, None)
+            if job is None:
+                return
             submit(job)
+
+    top_up()
     for future, result in pending:
         vid, index = where.pop(future.key)
         if vid in unfinished:
@@ -223,9 +235,7 @@ def _run_on(
             else:
                 continue
         del results[vid]
-        following = next(waiting, None)
-        if following is not None:
-            submit(following)
+        top_up()
     return unfinished
 
 

@@ -1,7 +1,8 @@
 """What a fleet run replays: vehicles, each with its drives in time order, from a folder tree or a manifest.
 
 Folder tree: every folder directly under SOURCE is a vehicle, its name the vehicle's ID (hidden
-folders and the files beside them are left out); every file under it (any depth) whose suffix is a
+folders and the files beside them are left out); every file under it (any depth, not in a hidden
+folder, not hidden itself) whose suffix is a
 format `torquecomp replay` reads (`firmware_py.logs.LOG_FORMATS`, gzip or not) is a drive. A
 drive's start is its log's first timestamp. A vehicle's drives are in the order of their starts,
 unless one of its logs has no calendar time (a first timestamp before 2000, a relative log) or none
@@ -119,7 +120,13 @@ def _from_tree(root: Path) -> list[VehicleSource]:
     vehicles = []
     for folder in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
         logs = sorted(
-            (p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".") and is_log_file(p)),
+            (
+                p
+                for p in folder.rglob("*")
+                if p.is_file()
+                and not any(part.startswith(".") for part in p.relative_to(folder).parts)
+                and is_log_file(p)
+            ),
             key=lambda p: _natural(str(p.relative_to(folder))),
         )
         if not logs:
@@ -178,7 +185,22 @@ def _rows(manifest: Path) -> Iterable[Mapping[str, Any]]:
             raise SourceError(
                 f"{manifest}: no column {', '.join(missing)} (needs {', '.join(REQUIRED_COLUMNS)})"
             )
-        rows: list[Mapping[str, Any]] = table.to_pylist()
+        import pyarrow as pa
+
+        kind = table.schema.field("start").type
+        if pa.types.is_timestamp(kind):
+            # as s since 1970 (a ns timestamp has no exact datetime; a naive one is UTC)
+            per_s = {"s": 1, "ms": 1_000, "us": 1_000_000, "ns": 1_000_000_000}[kind.unit]
+            ticks = table.column("start").cast(pa.int64()).to_pylist()
+            table = table.set_column(
+                table.schema.get_field_index("start"),
+                "start",
+                pa.array([None if v is None else v / per_s for v in ticks], pa.float64()),
+            )
+        try:
+            rows: list[Mapping[str, Any]] = table.to_pylist()
+        except (ValueError, pa.ArrowException) as exc:
+            raise SourceError(f"{manifest}: a value cannot be read ({exc})") from None
         return rows
     if manifest.suffix.lower() != ".csv":
         raise SourceError(f"{manifest}: a manifest is .csv or .parquet (or SOURCE is a folder tree)")

@@ -4,14 +4,15 @@ Folder `--out DIR` of `torquecomp fleet run`:
 
 - `drives.parquet`: one row per drive (`DRIVE_SCHEMA`), by vehicle and drive;
 - `periods.parquet`: Ĉ at the end of each adaptation period (`PERIOD_SCHEMA`), by vehicle and time;
-- `fleet.json`: what the run was (source, configuration digest, version, counts, complete or not);
+- `fleet.json`: what the run was (source, version, counts, complete or not, unfinished vehicles);
 - `parts/drives/KEY.parquet`, `parts/periods/KEY.parquet`: each finished vehicle's rows, written
   as soon as its last drive is replayed. A part holds its vehicle's signature in its metadata: a
   run with `--resume` skips the vehicles whose part carries the signature they have now.
 
 Every file is written beside its place and renamed into it after an fsync (`write_table`); a
 vehicle's periods part is written before its drives part, whose presence marks the vehicle done.
-The two tables are rebuilt from the parts at the end of every run, so rows are never duplicated.
+The two tables are removed when a run starts and rebuilt from the parts when it has finished
+every vehicle, so they never hold another run's rows, nor a row twice.
 
 Every column is deterministic except `elapsed_s` (the replay's wall time on its worker).
 """
@@ -47,6 +48,10 @@ DRIVE_SCHEMA = pa.schema(
         ("status", pa.string()),  # "ok" or "failed"
         ("failure", pa.string()),  # why it failed (null: ok)
         ("law", pa.string()),
+        (
+            "state_restart",
+            pa.string(),
+        ),  # why the drive started from c0, not the carried state (null: it did not)
         ("start", _TIME),  # the manifest's start, or the log's first frame (null: no calendar time)
         ("end", _TIME),
         ("engine_hours_start", pa.float64()),  # h
@@ -151,16 +156,19 @@ def write_parts(
 
 
 def part_signature(out: Path, vehicle_id: str) -> str | None:
-    """The signature in a vehicle's drives part (None: no complete part, or one that cannot be read)."""
-    path = part_path(out, DRIVES, vehicle_id)
-    try:
-        meta = pq.read_schema(path).metadata or {}
-    except (OSError, pa.ArrowException):
-        return None
-    if not part_path(out, PERIODS, vehicle_id).exists():
-        return None
-    value = meta.get(SIGNATURE_KEY)
-    return value.decode() if value is not None else None
+    """The signature both of a vehicle's parts carry (None: a part missing or unreadable, or the two
+    parts of different runs)."""
+    found = set()
+    for kind in (DRIVES, PERIODS):
+        try:
+            meta = pq.read_schema(part_path(out, kind, vehicle_id)).metadata or {}
+        except (OSError, pa.ArrowException):
+            return None
+        value = meta.get(SIGNATURE_KEY)
+        if value is None:
+            return None
+        found.add(value.decode())
+    return found.pop() if len(found) == 1 else None
 
 
 def combine(out: Path, vehicle_ids: Iterable[str]) -> tuple[pa.Table, pa.Table]:
