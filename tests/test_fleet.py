@@ -304,8 +304,14 @@ def test_a_worker_killed_mid_run_costs_only_a_retry(
         def kill_busy(vehicle_id: str) -> None:
             if killed:
                 return
-            # after the first vehicle: the worker running the other vehicles' drives
-            address, keys = max(client.processing().items(), key=lambda item: len(item[1]))
+            # after the first vehicle: a worker running another vehicle's drive (the scheduler may
+            # be between two of a chain's tasks: wait for one to be running)
+            deadline = time.monotonic() + 60.0
+            while True:
+                address, keys = max(client.processing().items(), key=lambda item: len(item[1]))
+                if keys or time.monotonic() > deadline:
+                    break
+                time.sleep(0.01)
             os.kill(pids[address], signal.SIGKILL)
             killed.append((pids[address], len(keys)))
 
