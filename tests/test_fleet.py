@@ -431,6 +431,13 @@ def test_fleet_run_and_report_on_the_command_line(fleet_dir: Path, sequential: P
         capture_output=True, text=True, cwd=ROOT, timeout=600,
     )  # fmt: skip
     assert again.returncode == 2 and "--resume" in again.stderr and "Traceback" not in again.stderr
+    (tmp_path / "file").write_text("not a folder")
+    nowhere = subprocess.run(
+        [*fleet, "run", str(fleet_dir), "--out", str(tmp_path / "file" / "out"), "--workers", "1"],
+        capture_output=True, text=True, cwd=ROOT, timeout=600,
+    )  # fmt: skip
+    assert nowhere.returncode == 2 and "cannot write" in nowhere.stderr
+    assert len(nowhere.stderr.strip().splitlines()) == 1
     report = subprocess.run(
         [*fleet, "report", str(out), "--json", "--vehicle", "V0002"],
         capture_output=True, text=True, cwd=ROOT, timeout=600,

@@ -166,9 +166,13 @@ def _run(args: argparse.Namespace) -> int:
     import contextlib
     import json
 
-    from .runner import plan_jobs, run_fleet
+    from .runner import check_out, plan_jobs, run_fleet
     from .sources import load_source
 
+    try:
+        check_out(args.out, args.resume)
+    except OSError as exc:
+        raise TorquecompError(f"{args.out}: cannot be read ({exc.strerror or exc})") from None
     vehicles = load_source(args.source)
     jobs = plan_jobs(vehicles, _configs(args, {v.config for v in vehicles}))
     with contextlib.ExitStack() as stack:
@@ -182,6 +186,13 @@ def _run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return 130
+        except OSError as exc:  # a disk full, a folder gone: what is finished stays
+            print(
+                f"torquecomp fleet: error: writing into {args.out} failed ({exc.strerror or exc}); "
+                "finished vehicles are kept: --resume continues once it can be written",
+                file=sys.stderr,
+            )
+            return 1
     done = summary.drives - summary.skipped_drives
     if args.json:
         json.dump(
@@ -224,7 +235,11 @@ def _report(args: argparse.Namespace) -> int:
     report = build_report(args.dir, threshold)
     if args.vehicle is not None and args.vehicle not in report.vehicles:
         raise TorquecompError(f"--vehicle {args.vehicle}: not in {args.dir}")
-    figures = draw_figures(report, args.figures or args.dir / "report", args.vehicle, args.max_panels)
+    folder = args.figures or args.dir / "report"
+    try:
+        figures = draw_figures(report, folder, args.vehicle, args.max_panels)
+    except OSError as exc:
+        raise TorquecompError(f"{folder}: cannot write the figures ({exc.strerror or exc})") from None
     if args.json:
         json.dump({**report.as_dict(), "figures": [str(f) for f in figures]}, sys.stdout)
         print()

@@ -92,8 +92,11 @@ def plan_jobs(vehicles: list[VehicleSource], configs: dict[str | None, tuple[Con
 @contextlib.contextmanager
 def locked(out: Path) -> Iterator[None]:
     """Hold `out`'s lock for the run: a second run on the same folder is refused, not interleaved."""
-    out.mkdir(parents=True, exist_ok=True)
-    fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd = os.open(out / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise FleetError(f"{out}: cannot write into it ({exc.strerror or exc})") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -104,17 +107,24 @@ def locked(out: Path) -> Iterator[None]:
         os.close(fd)
 
 
-def prepare(out: Path, resume: bool) -> None:
-    """Check that `out` may take this run: empty or absent, or (`resume`) a fleet run's folder; the
-    tables of an earlier run are removed (this run rebuilds them once every vehicle is done)."""
-    meta = out / "fleet.json"
-    if meta.exists():
+def check_out(out: Path, resume: bool) -> None:
+    """FleetError unless `out` may take a run: empty or absent, or (`resume`) a fleet run's folder
+    (read only: the command checks it before it starts a cluster)."""
+    if out.exists() and not out.is_dir():
+        raise FleetError(f"{out}: not a folder")
+    if (out / "fleet.json").exists():
         if not resume:
             raise FleetError(
                 f"{out}: holds a fleet run already; --resume continues it, or give another --out"
             )
     elif out.exists() and any(p.name != ".lock" for p in out.iterdir()):
         raise FleetError(f"{out}: not empty and not a fleet run's folder")
+
+
+def prepare(out: Path, resume: bool) -> None:
+    """`check_out`, then remove what killed writes left and the tables of an earlier run (this run
+    rebuilds them once every vehicle is done)."""
+    check_out(out, resume)
     tables.remove_temporaries(out)
     for name in ("drives.parquet", "periods.parquet"):
         (out / name).unlink(missing_ok=True)
