@@ -1,6 +1,6 @@
 """The fleet replay (torquecomp_fleet) on a small generated fleet: chains, determinism, faults, resume.
 
-The fleet: 3 vehicles x 3 drives of 60 s (`vcan_sim.fleet`), generated once per session. Runs on
+The fleet: 3 vehicles x 3 drives of 60 s (`vcan_sim.fleet`), generated once per test run. Runs on
 Dask use LocalClusters on loopback; no test asserts a time.
 """
 

@@ -39,7 +39,7 @@ from firmware_py.config import Config, default_config_path
 
 from .machine import CpuSteal, machine_info, save_result, share_text
 
-#: The issue's target for 2 workers on 2 cores.
+#: The speed-up 2 workers on 2 cores are to reach over 1 (docs/fleet.md).
 TARGET_SPEEDUP_2_WORKERS = 1.8
 #: The fleet's seed.
 FLEET_SEED = 1
