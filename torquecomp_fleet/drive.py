@@ -28,6 +28,8 @@ from firmware_py.loop import CompensatorLoop
 from firmware_py.persistence import decode_state, encode_state, refusal
 from firmware_py.replay import ReplayResult, StateRefused, run_replay
 
+from .sources import CALENDAR_FROM_S
+
 #: Status of a drive replayed to its end, and of one that failed (its reason in `failure`).
 OK = "ok"
 FAILED = "failed"
@@ -117,6 +119,11 @@ class PeriodLoop(CompensatorLoop):
             finite = sigma if math.isfinite(sigma) else math.nan
             self._last = (t_s, self.steps, est.c_hat, finite, law.converged)
 
+    @property
+    def first_frame_s(self) -> float:
+        """The log time the drive starts at: one period before the first step, s."""
+        return self.first_step_s - self.period_s
+
     def close_period(self) -> None:
         """Note the open period's end (at the replay's end, or when the next opens)."""
         if self._open < 0:
@@ -174,9 +181,9 @@ def _times(task: DriveTask, loop: PeriodLoop) -> tuple[float | None, float | Non
     running = loop.steps * period
     if loop.steps == 0:
         return task.start_s, task.start_s, 0.0
-    first_frame_s = loop.first_step_s - period
+    first_frame_s = loop.first_frame_s
     start = task.start_s if task.start_s is not None else first_frame_s
-    from_calendar = task.start_s is not None or first_frame_s >= 946_684_800.0
+    from_calendar = task.start_s is not None or first_frame_s >= CALENDAR_FROM_S
     if not from_calendar:
         return None, None, running
     return start, start + (loop.last_step_s - first_frame_s), running
@@ -189,7 +196,7 @@ def _outcome(task: DriveTask, hours: float, result: ReplayResult) -> DriveOutcom
     assert isinstance(loop, PeriodLoop)
     loop.close_period()
     start, end, running = _times(task, loop)
-    first_frame_s = loop.first_step_s - loop.period_s
+    first_frame_s = loop.first_frame_s
     periods = [
         {
             "vehicle_id": task.vehicle_id,

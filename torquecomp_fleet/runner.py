@@ -153,7 +153,7 @@ def run_fleet(
         ]
         summary.skipped_vehicles = len(jobs) - len(todo)
         summary.skipped_drives = summary.drives - sum(len(j.tasks) for j in todo)
-        _write_meta(out, source, jobs, summary, complete=False)
+        _write_meta(out, source, summary, complete=False)
         bar = Progress(summary.drives, "fleet", unit="drives", done=summary.skipped_drives)
         bar.enabled = bar.enabled and progress
         try:
@@ -170,7 +170,7 @@ def run_fleet(
             tables.write_table(out / "drives.parquet", drives)
             summary.failed_drives = sum(1 for s in drives.column("status").to_pylist() if s == FAILED)
         summary.wall_s = time.perf_counter() - start
-        _write_meta(out, source, jobs, summary, complete=not summary.unfinished)
+        _write_meta(out, source, summary, complete=not summary.unfinished)
     return summary
 
 
@@ -249,7 +249,7 @@ def _run_on(
     return unfinished
 
 
-def _write_meta(out: Path, source: str, jobs: list[Job], summary: RunSummary, complete: bool) -> None:
+def _write_meta(out: Path, source: str, summary: RunSummary, complete: bool) -> None:
     tables.write_json(
         out / "fleet.json",
         {

@@ -261,8 +261,3 @@ def config_digest(paths: Iterable[Path]) -> str:
             raise SourceError(f"{path}: cannot be read ({exc.strerror or exc})") from None
         h.update(b"\0")
     return h.hexdigest()
-
-
-def total_drives(vehicles: Iterable[VehicleSource]) -> int:
-    """Drives of all `vehicles`."""
-    return sum(len(v.drives) for v in vehicles)
